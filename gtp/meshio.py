@@ -1,0 +1,188 @@
+"""Reading uploaded mesh bytes into one clean triangle mesh, refusing what cannot be used.
+
+Pure: numpy and trimesh only. Every refusal is a `MeshError` whose message says what to change.
+"""
+
+from __future__ import annotations
+
+import io
+from dataclasses import dataclass
+
+import numpy as np
+import trimesh
+
+SUPPORTED_FORMATS = ("stl", "obj", "ply", "off", "glb")
+
+# Magic numbers of compressed and archive payloads: refused outright, never unpacked, because a few
+# hundred compressed bytes can expand to gigabytes.
+_COMPRESSED_MAGIC = (
+    (b"PK\x03\x04", "zip"),
+    (b"PK\x05\x06", "zip"),
+    (b"\x1f\x8b", "gzip"),
+    (b"BZh", "bzip2"),
+    (b"\xfd7zXZ\x00", "xz"),
+    (b"7z\xbc\xaf\x27\x1c", "7z"),
+    (b"\x28\xb5\x2f\xfd", "zstd"),
+    (b"Rar!\x1a\x07", "rar"),
+)
+# A mesh whose vertices span less than this fraction of their largest extent in some direction is flat.
+FLAT_RATIO = 1e-7
+# Faces with an area below this fraction of the squared bounding diagonal count as degenerate.
+DEGENERATE_AREA = 1e-14
+
+
+class MeshError(ValueError):
+    """The uploaded bytes cannot be used as a mesh; the message says what to change."""
+
+
+class UnsupportedFormat(MeshError):
+    """The format is not one gtp reads."""
+
+
+@dataclass(frozen=True)
+class LoadedMesh:
+    """A cleaned mesh ready for segmentation and planning.
+
+    mesh       : one triangle mesh, no visuals, merged vertices, no degenerate or duplicate faces,
+                 winding made consistent and normals outward where the surface allows
+    watertight : True when the surface is closed (every edge shared by exactly two faces)
+    format     : the format it was read as, one of SUPPORTED_FORMATS
+    """
+
+    mesh: trimesh.Trimesh
+    watertight: bool
+    format: str
+
+
+def normalise_format(file_type: str | None) -> str:
+    """The canonical format name for an extension or format field ('.STL' -> 'stl').
+
+    Raises UnsupportedFormat for anything outside SUPPORTED_FORMATS.
+    """
+    name = (file_type or "").strip().lower().lstrip(".")
+    if name not in SUPPORTED_FORMATS:
+        shown = repr(file_type) if file_type else "no format"
+        raise UnsupportedFormat(
+            f"{shown} is not a supported mesh format; send one of "
+            f"{', '.join('.' + f for f in SUPPORTED_FORMATS)} (by file extension or the 'format' field)"
+        )
+    return name
+
+
+def load_mesh(data: bytes, file_type: str, *, max_faces: int) -> LoadedMesh:
+    """The cleaned mesh in `data`, read as `file_type`.
+
+    data      : the raw uploaded bytes
+    file_type : one of SUPPORTED_FORMATS (a leading dot and any case are accepted)
+    max_faces : refuse meshes with more faces than this
+
+    Raises UnsupportedFormat for other formats and MeshError for anything unusable: empty or
+    unreadable bytes, a compressed payload, no triangles, NaN or infinite coordinates, too many
+    faces, or a surface without volume.
+    """
+    fmt = normalise_format(file_type)
+    if len(data) == 0:
+        raise MeshError("the file is empty; upload a mesh file with triangles in it")
+    for magic, kind in _COMPRESSED_MAGIC:
+        if data.startswith(magic):
+            raise MeshError(
+                f"the file is {kind}-compressed; compressed or archived meshes are not unpacked, "
+                f"upload the uncompressed .{fmt} file"
+            )
+    if fmt == "stl":
+        _check_stl_size(data)
+
+    loaded = _parse(data, fmt)
+    vertices, faces = _flatten(loaded, fmt)
+
+    if len(faces) == 0:
+        raise MeshError(f"the .{fmt} file contains no triangles; upload a surface mesh, not points or lines")
+    if len(faces) > max_faces:
+        raise MeshError(
+            f"the mesh has {len(faces)} faces, more than the limit of {max_faces}; "
+            "simplify (decimate) it and upload again"
+        )
+    if not np.all(np.isfinite(vertices)):
+        raise MeshError("the mesh has NaN or infinite vertex coordinates; fix or remove those vertices")
+    if len(vertices) == 0 or faces.min() < 0 or faces.max() >= len(vertices):
+        raise MeshError("the mesh's faces refer to vertices that do not exist; re-export the file")
+
+    mesh = _clean(vertices, faces)
+    return LoadedMesh(mesh=mesh, watertight=bool(mesh.is_watertight), format=fmt)
+
+
+def _check_stl_size(data: bytes) -> None:
+    # A binary STL states its face count in bytes 80..84; a file shorter than that count was cut off.
+    # ASCII STL starts with "solid" and is checked by the parser instead.
+    if data[:5].lower() == b"solid" and b"facet" in data[:4096]:
+        return
+    if len(data) < 84:
+        raise MeshError("the STL file is shorter than an STL header (84 bytes); it is truncated or not an STL")
+    n = int(np.frombuffer(data[80:84], dtype="<u4")[0])
+    expected = 84 + 50 * n
+    if len(data) < expected:
+        raise MeshError(
+            f"the binary STL declares {n} triangles ({expected} bytes) but has {len(data)} bytes; "
+            "the file is truncated or not an STL, upload the complete file"
+        )
+
+
+def _parse(data: bytes, fmt: str) -> trimesh.parent.Geometry:
+    if fmt in ("obj", "off"):
+        # Text formats: undecodable bytes become U+FFFD here, so the parser never guesses an encoding.
+        data = data.decode("utf-8", errors="replace").encode("utf-8")
+    try:
+        # No resolver: a file that references other files (textures, buffers) is read without them.
+        with np.errstate(all="ignore"):
+            return trimesh.load(io.BytesIO(data), file_type=fmt, process=False, resolver=None, allow_remote=False)
+    except MeshError:
+        raise
+    except Exception as error:  # the parsers raise anything from KeyError to struct.error on bad bytes
+        raise MeshError(
+            f"the file could not be read as .{fmt} ({type(error).__name__}); "
+            f"check that it is a valid .{fmt} file or send the right format"
+        ) from error
+
+
+def _flatten(loaded: object, fmt: str) -> tuple[np.ndarray, np.ndarray]:
+    """(v, 3) float vertices and (f, 3) int faces of every triangle body, transforms applied."""
+    if isinstance(loaded, trimesh.Scene):
+        meshes = [g for g in loaded.dump(concatenate=False) if isinstance(g, trimesh.Trimesh)]
+    elif isinstance(loaded, trimesh.Trimesh):
+        meshes = [loaded]
+    else:
+        meshes = []
+    meshes = [m for m in meshes if len(m.faces) > 0]
+    if not meshes:
+        raise MeshError(f"the .{fmt} file contains no triangles; upload a surface mesh, not points or lines")
+    vertices, faces, offset = [], [], 0
+    for m in meshes:
+        vertices.append(np.asarray(m.vertices, dtype=np.float64))
+        faces.append(np.asarray(m.faces, dtype=np.int64) + offset)
+        offset += len(m.vertices)
+    return np.concatenate(vertices), np.concatenate(faces)
+
+
+def _clean(vertices: np.ndarray, faces: np.ndarray) -> trimesh.Trimesh:
+    """The mesh with merged vertices, no degenerate or duplicate faces and outward normals."""
+    mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False, validate=False)
+    mesh.merge_vertices()
+    diagonal = float(np.linalg.norm(mesh.extents)) if len(mesh.vertices) else 0.0
+    if diagonal == 0.0:
+        raise MeshError("all vertices of the mesh are at one point; upload a mesh with volume")
+    keep = mesh.nondegenerate_faces(height=diagonal * 1e-10)  # (f,) bool
+    keep &= mesh.area_faces > DEGENERATE_AREA * diagonal**2
+    if not keep.any():
+        raise MeshError("every face of the mesh has zero area; upload a mesh with volume")
+    mesh.update_faces(keep)
+    mesh.update_faces(mesh.unique_faces())
+    mesh.remove_unreferenced_vertices()
+
+    # Flat: the vertices span (almost) no extent along some direction, so there is no volume.
+    centred = mesh.vertices - mesh.vertices.mean(axis=0)
+    spans = np.linalg.svd(centred, compute_uv=False)  # (3,) singular values, largest first
+    if len(spans) < 3 or spans[2] <= FLAT_RATIO * spans[0]:
+        raise MeshError("the mesh is flat (zero volume); upload a solid object, not a plane or a sheet")
+
+    trimesh.repair.fix_normals(mesh, multibody=True)
+    return mesh
