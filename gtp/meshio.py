@@ -117,7 +117,7 @@ def _check_stl_size(data: bytes) -> None:
     if data[:5].lower() == b"solid" and b"facet" in data[:4096]:
         return
     if len(data) < 84:
-        raise MeshError("the STL file is shorter than an STL header (84 bytes); it is truncated or not an STL")
+        raise MeshError("the STL file is shorter than its 84-byte header; it is truncated or not an STL")
     n = int(np.frombuffer(data[80:84], dtype="<u4")[0])
     expected = 84 + 50 * n
     if len(data) < expected:
@@ -134,7 +134,9 @@ def _parse(data: bytes, fmt: str) -> trimesh.parent.Geometry:
     try:
         # No resolver: a file that references other files (textures, buffers) is read without them.
         with np.errstate(all="ignore"):
-            return trimesh.load(io.BytesIO(data), file_type=fmt, process=False, resolver=None, allow_remote=False)
+            return trimesh.load(
+                io.BytesIO(data), file_type=fmt, process=False, resolver=None, allow_remote=False
+            )
     except MeshError:
         raise
     except Exception as error:  # the parsers raise anything from KeyError to struct.error on bad bytes
