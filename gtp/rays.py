@@ -1,0 +1,89 @@
+"""Ray casting on triangle meshes through Embree (embreex), and area-weighted surface sampling."""
+
+from __future__ import annotations
+
+import numpy as np
+
+try:
+    import embreex  # noqa: F401  (imported for its side effect: trimesh's Embree intersector needs it)
+except ImportError as exc:  # pragma: no cover - exercised only on a broken install
+    raise ImportError(
+        "gtp needs embreex for ray casting (pip install embreex); it does not fall back to the slow "
+        "pure-Python intersector"
+    ) from exc
+
+import trimesh
+from trimesh.ray.ray_pyembree import RayMeshIntersector
+
+from gtp import tol
+
+
+class RayCaster:
+    """First-hit ray queries on one mesh; build once per mesh and reuse.
+
+    mesh : trimesh.Trimesh with outward face normals
+    """
+
+    def __init__(self, mesh: trimesh.Trimesh):
+        self.mesh = mesh
+        self.scale = float(np.linalg.norm(mesh.extents)) or 1.0
+        self.offset = tol.RAY_OFFSET * self.scale
+        self._intersector = RayMeshIntersector(mesh)
+        self.face_normals = np.asarray(mesh.face_normals, dtype=np.float64)
+
+    def first_hits(self, origins: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Nearest hit of each ray: (m,) bool hit, (m, 3) float locations (NaN where none), (m,) int face (-1).
+
+        origins    : (m, 3) float
+        directions : (m, 3) float, unit
+        """
+        origins = np.asanyarray(origins, dtype=np.float64)
+        directions = np.asanyarray(directions, dtype=np.float64)
+        m = len(origins)
+        hit = np.zeros(m, dtype=bool)
+        locations = np.full((m, 3), np.nan)
+        faces = np.full(m, -1, dtype=np.int64)
+        if m == 0:
+            return hit, locations, faces
+        index_tri, index_ray, where = self._intersector.intersects_id(
+            origins, directions, multiple_hits=False, return_locations=True
+        )
+        hit[index_ray] = True
+        locations[index_ray] = where
+        faces[index_ray] = index_tri
+        return hit, locations, faces
+
+    def all_hits(
+        self, origins: np.ndarray, directions: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Every hit of every ray: (h,) int ray index, (h, 3) float locations, (h,) int face."""
+        origins = np.asanyarray(origins, dtype=np.float64)
+        directions = np.asanyarray(directions, dtype=np.float64)
+        if len(origins) == 0:
+            return np.zeros(0, dtype=np.int64), np.zeros((0, 3)), np.zeros(0, dtype=np.int64)
+        index_tri, index_ray, where = self._intersector.intersects_id(
+            origins, directions, multiple_hits=True, return_locations=True
+        )
+        return np.asarray(index_ray, dtype=np.int64), np.asarray(where), np.asarray(index_tri, dtype=np.int64)
+
+
+def sample_surface(
+    mesh: trimesh.Trimesh, n: int, rng: np.random.Generator, faces: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """(n, 3) float points uniform by area on the surface and (n,) int their faces.
+
+    faces : optional (f_s,) int subset of faces to sample from
+    """
+    candidates = np.arange(len(mesh.faces)) if faces is None else np.asarray(faces, dtype=np.int64)
+    areas = np.asarray(mesh.area_faces)[candidates]
+    total = areas.sum()
+    if n <= 0 or len(candidates) == 0 or total <= 0:
+        return np.zeros((0, 3)), np.zeros(0, dtype=np.int64)
+    cumulative = np.cumsum(areas)
+    chosen = candidates[np.minimum(np.searchsorted(cumulative, rng.random(n) * total), len(candidates) - 1)]
+    bary = rng.random((n, 2))
+    flip = bary.sum(axis=1) > 1.0
+    bary[flip] = 1.0 - bary[flip]
+    tri = np.asarray(mesh.triangles)[chosen]  # (n, 3, 3)
+    points = tri[:, 0] + bary[:, :1] * (tri[:, 1] - tri[:, 0]) + bary[:, 1:] * (tri[:, 2] - tri[:, 0])
+    return points, chosen

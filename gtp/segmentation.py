@@ -1,0 +1,282 @@
+"""Split-merge segmentation of a mesh into superquadric parts (METHOD.md step 3).
+
+Split: fit one superquadric to a point set and cut the set by the plane through its centroid orthogonal
+to its primary inertial axis; recurse until a depth limit or until the fit is good enough. Merge:
+bottom-up, the pair of neighbouring subsets whose union fits best is merged, but only when the merged
+superquadric is no larger than the two apart. The merge history is a forest of binary trees; the parts
+are the nodes at the top `levels` levels of each tree.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import trimesh
+from scipy.spatial import cKDTree
+
+from gtp.fitting import FitResult, fit_superquadric
+from gtp.rays import sample_surface
+from gtp.superquadric import Superquadric
+
+
+@dataclass(frozen=True)
+class SegmentParams:
+    """Settings of split-merge; the defaults were chosen by measurement (bench/bench_segmentation.py).
+
+    n_samples     : surface points the mesh is reduced to
+    fit_points    : at most this many points per superquadric fit (a seeded subsample)
+    max_depth     : split recursion limit (at most 2^max_depth leaves)
+    split_error   : stop splitting a subset whose mean radial fit error, relative to the object's
+                    bounding diagonal, is below this
+    min_points    : never split a subset into halves smaller than this
+    merge_ratio   : merge two subsets when V(merged) <= merge_ratio * (V1 + V2)
+    levels        : how many top levels of each merge tree to keep (k of METHOD.md)
+    neighbours    : "adjacent" (spatially touching subsets) or "all"
+    split_axes    : "primary" (the study's cut) or "best" (try the three inertial axes, keep the best)
+    """
+
+    n_samples: int = 3000
+    fit_points: int = 400
+    max_depth: int = 4
+    split_error: float = 0.004
+    min_points: int = 40
+    merge_ratio: float = 1.0
+    levels: int = 1
+    neighbours: str = "adjacent"
+    split_axes: str = "primary"
+
+
+@dataclass(frozen=True)
+class Part:
+    """One part of a segmented mesh.
+
+    index        : position in Segmentation.parts
+    superquadric : the part's fitted solid
+    face_indices : (f_p,) int faces of the mesh labelled with this part
+    points       : (n_p, 3) float surface samples of the part
+    error        : mean radial fit error, mesh units
+    """
+
+    index: int
+    superquadric: Superquadric
+    face_indices: np.ndarray
+    points: np.ndarray
+    error: float
+
+    @property
+    def n_faces(self) -> int:
+        return int(len(self.face_indices))
+
+
+@dataclass(frozen=True)
+class Segmentation:
+    """Parts of a mesh and (f,) int face_labels: the part index of every face."""
+
+    parts: tuple[Part, ...]
+    face_labels: np.ndarray
+    n_leaves: int = 0
+    merges: int = 0
+
+
+@dataclass
+class _Node:
+    members: np.ndarray  # (n_s,) int indices into the sample points
+    fit: FitResult
+    children: tuple[int, int] | None = None
+    depth_from_root: int = 0
+    neighbours: set[int] = field(default_factory=set)
+
+
+class _Segmenter:
+    def __init__(self, points: np.ndarray, params: SegmentParams, rng: np.random.Generator, diag: float):
+        self.points = points
+        self.params = params
+        self.rng = rng
+        self.diag = diag
+        self.nodes: list[_Node] = []
+        self._pair_fits: dict[tuple[int, int], FitResult] = {}
+
+    def fit(self, members: np.ndarray) -> FitResult:
+        if len(members) > self.params.fit_points:
+            members = np.sort(self.rng.choice(members, self.params.fit_points, replace=False))
+        return fit_superquadric(self.points[members])
+
+    def relative_error(self, fit: FitResult) -> float:
+        return fit.error / self.diag if fit.converged else np.inf
+
+    # ---- split --------------------------------------------------------------------------------
+    def _halves(self, members: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        pts = self.points[members]
+        side = (pts - pts.mean(axis=0)) @ axis > 0
+        return members[~side], members[side]
+
+    def split(self, members: np.ndarray, depth: int, leaves: list[np.ndarray]) -> None:
+        p = self.params
+        fit = self.fit(members)
+        if depth >= p.max_depth or self.relative_error(fit) < p.split_error or len(members) < 2 * p.min_points:
+            leaves.append(members)
+            return
+        pts = self.points[members]
+        centred = pts - pts.mean(axis=0)
+        _, evecs = np.linalg.eigh(centred.T @ centred)
+        axes = [evecs[:, 2]] if p.split_axes == "primary" else [evecs[:, 2], evecs[:, 1], evecs[:, 0]]
+        best: tuple[float, np.ndarray, np.ndarray] | None = None
+        for axis in axes:
+            lo, hi = self._halves(members, axis)
+            if min(len(lo), len(hi)) < p.min_points:
+                continue
+            if len(axes) == 1:
+                best = (0.0, lo, hi)
+                break
+            score = sum(self.fit(h).error * len(h) for h in (lo, hi))
+            if best is None or score < best[0]:
+                best = (score, lo, hi)
+        if best is None:
+            leaves.append(members)
+            return
+        self.split(best[1], depth + 1, leaves)
+        self.split(best[2], depth + 1, leaves)
+
+    # ---- merge --------------------------------------------------------------------------------
+    def pair_fit(self, a: int, b: int) -> FitResult:
+        key = (min(a, b), max(a, b))
+        if key not in self._pair_fits:
+            self._pair_fits[key] = self.fit(np.concatenate((self.nodes[a].members, self.nodes[b].members)))
+        return self._pair_fits[key]
+
+    def merge(self, leaves: list[np.ndarray], leaf_adjacency: set[tuple[int, int]]) -> list[int]:
+        p = self.params
+        for members in leaves:
+            self.nodes.append(_Node(members, self.fit(members)))
+        active = set(range(len(leaves)))
+        for a, b in leaf_adjacency:
+            self.nodes[a].neighbours.add(b)
+            self.nodes[b].neighbours.add(a)
+        while len(active) > 1:
+            candidates = []
+            for a in sorted(active):
+                others = self.nodes[a].neighbours if p.neighbours == "adjacent" else active - {a}
+                for b in sorted(others):
+                    if b > a and b in active:
+                        fit = self.pair_fit(a, b)
+                        if fit.converged:
+                            candidates.append((fit.error, a, b, fit))
+            candidates.sort(key=lambda c: (c[0], c[1], c[2]))
+            merged = False
+            for _, a, b, fit in candidates:
+                fa, fb = self.nodes[a].fit, self.nodes[b].fit
+                apart = (fa.superquadric.volume if fa.converged else np.inf) + (
+                    fb.superquadric.volume if fb.converged else np.inf
+                )
+                assert fit.superquadric is not None
+                if fit.superquadric.volume <= p.merge_ratio * apart:
+                    node = _Node(np.concatenate((self.nodes[a].members, self.nodes[b].members)), fit, (a, b))
+                    node.neighbours = (self.nodes[a].neighbours | self.nodes[b].neighbours) - {a, b}
+                    new = len(self.nodes)
+                    self.nodes.append(node)
+                    for other in node.neighbours:
+                        self.nodes[other].neighbours.add(new)
+                    active -= {a, b}
+                    active.add(new)
+                    merged = True
+                    break
+            if not merged:
+                break
+        return sorted(active)
+
+    def cut(self, roots: list[int]) -> list[int]:
+        """Nodes on the frontier of the top `levels` levels of each tree."""
+        frontier: list[int] = []
+        stack = [(r, 1) for r in roots]
+        while stack:
+            node, level = stack.pop()
+            children = self.nodes[node].children
+            if children is None or level >= self.params.levels:
+                frontier.append(node)
+            else:
+                stack.extend((c, level + 1) for c in children)
+        return sorted(frontier)
+
+
+def _adjacency(points: np.ndarray, labels: np.ndarray) -> set[tuple[int, int]]:
+    """Pairs of labels whose points touch: joined by a short k-nearest-neighbour edge."""
+    tree = cKDTree(points)
+    dist, idx = tree.query(points, k=7)
+    spacing = float(np.median(dist[:, 1]))
+    close = dist[:, 1:] <= 3.0 * spacing  # (n, 6)
+    a = np.repeat(labels, 6)[close.ravel()]
+    b = labels[idx[:, 1:]].ravel()[close.ravel()]
+    cross = a != b
+    pairs = np.unique(np.sort(np.column_stack((a[cross], b[cross])), axis=1), axis=0)
+    return {(int(x), int(y)) for x, y in pairs}
+
+
+def segment_points(
+    points: np.ndarray, *, params: SegmentParams, rng: np.random.Generator, diag: float
+) -> tuple[np.ndarray, list[FitResult], int, int]:
+    """(n,) int part label per point, the parts' fits, leaf count and merge count."""
+    segmenter = _Segmenter(points, params, rng, diag)
+    leaves: list[np.ndarray] = []
+    segmenter.split(np.arange(len(points)), 0, leaves)
+    leaf_labels = np.empty(len(points), dtype=np.int64)
+    for i, members in enumerate(leaves):
+        leaf_labels[members] = i
+    roots = segmenter.merge(leaves, _adjacency(points, leaf_labels))
+    parts = segmenter.cut(roots)
+    labels = np.empty(len(points), dtype=np.int64)
+    for i, node in enumerate(parts):
+        labels[segmenter.nodes[node].members] = i
+    merges = len(segmenter.nodes) - len(leaves)
+    return labels, [segmenter.nodes[node].fit for node in parts], len(leaves), merges
+
+
+def segment_mesh(
+    mesh: trimesh.Trimesh, *, seed: int = 0, params: SegmentParams | None = None
+) -> Segmentation:
+    """Segmentation of the mesh into superquadric parts, deterministic for a given seed."""
+    params = params or SegmentParams()
+    rng = np.random.default_rng(seed)
+    points, _ = sample_surface(mesh, params.n_samples, rng)
+    diag = float(np.linalg.norm(mesh.extents))
+    point_labels, fits, n_leaves, merges = segment_points(points, params=params, rng=rng, diag=diag)
+    # Each face takes the label of the sample point nearest its centroid.
+    _, nearest = cKDTree(points).query(np.asarray(mesh.triangles_center))
+    face_labels = point_labels[nearest]
+    parts = []
+    for index, fit in enumerate(fits):
+        members = np.flatnonzero(point_labels == index)
+        sq = fit.superquadric if fit.superquadric is not None else _box_superquadric(points[members])
+        parts.append(Part(index, sq, np.flatnonzero(face_labels == index), points[members], fit.error))
+    return Segmentation(tuple(parts), face_labels, n_leaves, merges)
+
+
+def _box_superquadric(points: np.ndarray) -> Superquadric:
+    """An ellipsoid over the points' bounding box: the stand-in for a part whose fit failed."""
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    return Superquadric([1.0, 1.0], np.maximum((hi - lo) / 2, 1e-9), np.eye(3), (hi + lo) / 2)
+
+
+def score_segmentation(
+    predicted: np.ndarray, truth: np.ndarray, weights: np.ndarray | None = None
+) -> tuple[float, np.ndarray]:
+    """Mean per-part IoU of face labels and (t,) float IoU of each true part.
+
+    Predicted parts are matched one-to-one to true parts to maximise total IoU (Hungarian); a true part
+    left unmatched scores 0. weights: optional (f,) float per-face weights (e.g. areas); counts if None.
+    """
+    from scipy.optimize import linear_sum_assignment
+
+    predicted = np.asarray(predicted, dtype=np.int64)
+    truth = np.asarray(truth, dtype=np.int64)
+    w = np.ones(len(truth)) if weights is None else np.asarray(weights, dtype=np.float64)
+    true_ids, t_idx = np.unique(truth, return_inverse=True)
+    pred_ids, p_idx = np.unique(predicted, return_inverse=True)
+    inter = np.zeros((len(true_ids), len(pred_ids)))
+    np.add.at(inter, (t_idx, p_idx), w)
+    sizes_t, sizes_p = inter.sum(axis=1), inter.sum(axis=0)
+    iou = inter / (sizes_t[:, None] + sizes_p[None, :] - inter)
+    rows, cols = linear_sum_assignment(-iou)
+    per_part = np.zeros(len(true_ids))
+    per_part[rows] = iou[rows, cols]
+    return float(per_part.mean()), per_part

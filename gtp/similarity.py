@@ -1,0 +1,91 @@
+"""Part similarity: Monte-Carlo volume of the symmetric difference of normalised superquadrics.
+
+Each part's pose is removed and its scales divided by its largest scale, so every solid fits the cube
+[-1, 1]^3. One fixed set of points in that cube (the same for every part, on every machine) is tested
+for inside/outside; a part's occupancy is stored as packed bits, and the distance between two parts is
+the fraction of points inside exactly one of them: a Hamming distance, so ranking N stored parts is one
+XOR-and-popcount scan.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from gtp.superquadric import Superquadric, inside_outside_local
+
+N_POINTS = 4096
+N_BYTES = N_POINTS // 8
+_POINTS_SEED = 20240611
+
+
+def _make_points() -> np.ndarray:
+    # A fixed generator and seed: the same (N_POINTS, 3) points on every machine and every run.
+    return np.random.Generator(np.random.PCG64(_POINTS_SEED)).uniform(-1.0, 1.0, size=(N_POINTS, 3))
+
+
+OCCUPANCY_POINTS = _make_points()
+OCCUPANCY_POINTS.setflags(write=False)
+
+
+def normalised_axes(sq: Superquadric) -> tuple[np.ndarray, np.ndarray]:
+    """(3,) float scales divided by the largest, and (3,) int cube axis for each part axis.
+
+    The part's axes are laid along the cube's axes by decreasing scale; among equal scales the order
+    is that of the canonical form, so relabelled descriptions of one solid give the same layout.
+    """
+    canon = sq.canonical()
+    scale = canon.scale / canon.scale.max()
+    order = np.argsort(-scale, kind="stable")  # order[j] = part axis laid along cube axis j
+    cube_axis = np.empty(3, dtype=np.int64)
+    cube_axis[order] = np.arange(3)
+    return scale, cube_axis
+
+
+def occupancy_bits(sq: Superquadric) -> np.ndarray:
+    """(N_BYTES,) uint8 packed inside/outside bits of the normalised solid at OCCUPANCY_POINTS."""
+    scale, cube_axis = normalised_axes(sq)
+    local = OCCUPANCY_POINTS[:, cube_axis]  # (N_POINTS, 3) in the part's own axes
+    inside = inside_outside_local(local, sq.shape, scale) < 1.0
+    return np.packbits(inside)
+
+
+def bits_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Fraction of the fixed points inside exactly one solid, for (..., N_BYTES) uint8 bit arrays."""
+    return np.bitwise_count(np.bitwise_xor(a, b)).sum(axis=-1) / N_POINTS
+
+
+def part_distance(a: Superquadric, b: Superquadric) -> float:
+    """Volume-difference distance in [0, 1] between two parts, pose and size removed."""
+    return float(bits_distance(occupancy_bits(a), occupancy_bits(b)))
+
+
+def rank_parts(query_bits: np.ndarray, stored_bits: np.ndarray, top_k: int) -> tuple[np.ndarray, np.ndarray]:
+    """(t,) int indices of the t = min(top_k, N) nearest stored parts and (t,) float their distances.
+
+    query_bits  : (N_BYTES,) uint8
+    stored_bits : (N, N_BYTES) uint8
+    Ties are broken by index, so the ranking is deterministic.
+    """
+    query = np.ascontiguousarray(query_bits, dtype=np.uint8)
+    stored = np.ascontiguousarray(stored_bits, dtype=np.uint8)
+    if stored.ndim != 2 or stored.shape[1] != N_BYTES or query.shape != (N_BYTES,):
+        raise ValueError(
+            f"expected query (N_BYTES,) and stored (N, N_BYTES) with N_BYTES={N_BYTES}, "
+            f"got {query.shape} and {stored.shape}"
+        )
+    n = len(stored)
+    t = min(int(top_k), n)
+    if t <= 0:
+        return np.zeros(0, dtype=np.int64), np.zeros(0)
+    # Compare 64 bits at a time.
+    counts = np.bitwise_count(stored.view(np.uint64) ^ query.view(np.uint64)).sum(axis=1, dtype=np.int64)
+    if t < n:
+        candidates = np.argpartition(counts, t - 1)[:t]
+        # Include every index tied with the t-th count so tie-breaking by index is exact.
+        cut = counts[candidates].max()
+        candidates = np.flatnonzero(counts <= cut)
+    else:
+        candidates = np.arange(n)
+    order = np.lexsort((candidates, counts[candidates]))[:t]
+    chosen = candidates[order]
+    return chosen.astype(np.int64), counts[chosen] / N_POINTS
