@@ -1,0 +1,1 @@
+"""The gtp service: settings, store, use-cases, HTTP routes and the `gtp` command line."""

@@ -1,0 +1,264 @@
+"""The `gtp` command line: serve, db upgrade, demo, ingest DIR, transfer FILE.
+
+Each subcommand is a function that adds its parser to the group; `SUBCOMMANDS` lists them. Adding one
+(say `eval` from service/evaluation.py) is: import its `add_*_command(subparsers)` function and append it
+to `SUBCOMMANDS`. Its parser sets `func=handler(args) -> int` with `set_defaults`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from service.settings import Settings
+
+log = logging.getLogger("gtp.cli")
+
+Subparsers = Any  # argparse._SubParsersAction, private in typeshed
+
+
+def _service(settings: Settings):  # -> service.usecases.Service
+    from service.usecases import Service
+
+    return Service.from_settings(settings)
+
+
+def _migrate(settings: Settings) -> None:
+    from service.store.migrate import upgrade
+
+    upgrade(settings.database_url)
+
+
+# ---- serve --------------------------------------------------------------------------------------
+def _serve(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    from service.api import create_app
+
+    settings = Settings()
+    if not settings.api_key:
+        banner = "!" * 78
+        print(
+            f"{banner}\n"
+            "WARNING: GTP_API_KEY is not set: anyone who can reach this server can store and delete objects.\n"
+            "         Set GTP_API_KEY=<a long random secret> to require 'Authorization: Bearer <key>' on writes.\n"
+            f"{banner}",
+            file=sys.stderr,
+            flush=True,
+        )
+    if settings.auto_migrate and not args.no_migrate:
+        _migrate(settings)
+    app = create_app(settings)
+    print(f"gtp serving at http://{args.host}:{args.port} (API docs at /docs)", file=sys.stderr, flush=True)
+    uvicorn.run(app, host=args.host, port=args.port, log_level=settings.log_level.lower())
+    return 0
+
+
+def add_serve_command(subparsers: Subparsers) -> None:
+    parser = subparsers.add_parser("serve", help="run the HTTP server (migrates the database first)")
+    parser.add_argument("--host", default="127.0.0.1", help="interface to listen on (default 127.0.0.1)")
+    parser.add_argument("--port", type=int, default=8000, help="port to listen on (default 8000)")
+    parser.add_argument("--no-migrate", action="store_true", help="do not apply pending migrations first")
+    parser.set_defaults(func=_serve)
+
+
+# ---- db -----------------------------------------------------------------------------------------
+def _db_upgrade(_args: argparse.Namespace) -> int:
+    settings = Settings()
+    _migrate(settings)
+    print(f"database at {_redacted(settings.database_url)} is up to date", file=sys.stderr)
+    return 0
+
+
+def add_db_command(subparsers: Subparsers) -> None:
+    parser = subparsers.add_parser("db", help="database maintenance")
+    db = parser.add_subparsers(dest="db_command", required=True, metavar="COMMAND")
+    upgrade = db.add_parser("upgrade", help="apply every pending migration (GTP_DATABASE_URL)")
+    upgrade.set_defaults(func=_db_upgrade)
+
+
+# ---- demo ---------------------------------------------------------------------------------------
+def _demo(_args: argparse.Namespace) -> int:
+    from service.usecases import load_demo
+
+    settings = Settings()
+    service = _service(settings)
+    try:
+        stored = load_demo(service)
+    finally:
+        service.close()
+    for item in stored:
+        state = "stored" if item.created else "already stored"
+        print(f"{state:>15}: object {item.row.id} {item.row.name} ({len(item.row.parts)} parts)")
+    return 0
+
+
+def add_demo_command(subparsers: Subparsers) -> None:
+    parser = subparsers.add_parser(
+        "demo", help="store the demo catalog (seven objects); re-running stores nothing"
+    )
+    parser.set_defaults(func=_demo)
+
+
+# ---- ingest -------------------------------------------------------------------------------------
+def _ingest(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from gtp.meshio import SUPPORTED_FORMATS
+    from service.errors import ServiceError
+    from service.usecases import read_mesh, sha256_of, store_object, stored_sha256s
+
+    folder = Path(args.directory)
+    if not folder.is_dir():
+        print(f"error: {folder} is not a folder", file=sys.stderr)
+        return 2
+    pattern = "**/*" if args.recursive else "*"
+    files = sorted(
+        p for p in folder.glob(pattern) if p.is_file() and p.suffix.lower()[1:] in SUPPORTED_FORMATS
+    )
+    settings = Settings()
+    service = _service(settings)
+    stored = skipped = failed = 0
+    try:
+        digests = {path: sha256_of(path.read_bytes()) for path in files}
+        known = stored_sha256s(service, list(digests.values()))
+        for path in tqdm(files, desc="ingest", unit="mesh"):
+            if digests[path] in known:
+                skipped += 1
+                continue
+            data = path.read_bytes()
+            try:
+                loaded = read_mesh(service, data, path.suffix)
+                result = store_object(
+                    service,
+                    data,
+                    loaded,
+                    name=path.stem,
+                    category=args.category,
+                    grasps_per_part=args.grasps_per_part or settings.grasps_per_part,
+                    gripper_width=args.gripper_width,
+                    mu=args.mu,
+                )
+            except ServiceError as error:
+                failed += 1
+                tqdm.write(f"skipped {path.name}: {error.detail}", file=sys.stderr)
+                continue
+            stored += int(result.created)
+            skipped += int(not result.created)
+            known.add(digests[path])
+    finally:
+        service.close()
+    print(f"{stored} stored, {skipped} already stored, {failed} refused, of {len(files)} mesh files")
+    return 1 if failed else 0
+
+
+def add_ingest_command(subparsers: Subparsers) -> None:
+    parser = subparsers.add_parser(
+        "ingest", help="store every mesh in a folder, skipping those already stored"
+    )
+    parser.add_argument("directory", help="folder of .stl .obj .ply .off .glb files")
+    parser.add_argument("--category", default=None, help="category given to every object")
+    parser.add_argument("--recursive", action="store_true", help="also read sub-folders")
+    parser.add_argument("--grasps-per-part", type=int, default=None, help="default: GTP_GRASPS_PER_PART")
+    parser.add_argument("--gripper-width", type=float, default=0.085, help="largest jaw opening, metres")
+    parser.add_argument("--mu", type=float, default=0.5, help="friction coefficient")
+    parser.set_defaults(func=_ingest)
+
+
+# ---- transfer -----------------------------------------------------------------------------------
+def _transfer(args: argparse.Namespace) -> int:
+    from service.errors import ServiceError
+    from service.usecases import mesh_format, read_mesh, transfer_mesh
+    from service.views import transfer_view
+
+    settings = Settings()
+    service = _service(settings)
+    path = Path(args.file)
+    try:
+        loaded = read_mesh(service, path.read_bytes(), mesh_format(path.name, args.format))
+        outcome = transfer_mesh(
+            service,
+            loaded.mesh,
+            top_k=args.top_k,
+            max_grasps=args.max_grasps,
+            gripper_width=args.gripper_width,
+            mu=args.mu,
+            exclude_object_ids=args.exclude_object_id,
+            method=args.method,
+        )
+    except ServiceError as error:
+        print(f"error: {error.detail}", file=sys.stderr)
+        return 2
+    finally:
+        service.close()
+    print(json.dumps(transfer_view(outcome, loaded.watertight), indent=None if args.compact else 2))
+    print(
+        f"{len(outcome.segmentation.parts)} parts, {len(outcome.grasps)} grasps; "  # type: ignore[attr-defined]
+        f"transferred {outcome.valid} valid of {outcome.attempted} attempted "
+        f"in {outcome.timing_ms['total']:.0f} ms",
+        file=sys.stderr,
+    )
+    return 0
+
+
+def add_transfer_command(subparsers: Subparsers) -> None:
+    parser = subparsers.add_parser(
+        "transfer", help="transfer stored grasps onto a mesh file and print the JSON"
+    )
+    parser.add_argument("file", help="mesh file (.stl .obj .ply .off .glb)")
+    parser.add_argument("--format", default=None, help="mesh format when the extension does not say")
+    parser.add_argument("--top-k", type=int, default=3, help="stored parts matched per query part")
+    parser.add_argument("--max-grasps", type=int, default=100, help="grasps returned at most")
+    parser.add_argument("--gripper-width", type=float, default=0.085, help="largest jaw opening, metres")
+    parser.add_argument("--mu", type=float, default=0.5, help="friction coefficient")
+    parser.add_argument(
+        "--exclude-object-id",
+        type=int,
+        action="append",
+        default=[],
+        help="leave this stored object out (repeatable)",
+    )
+    parser.add_argument("--method", default="paper", help="transfer method (default: paper)")
+    parser.add_argument("--compact", action="store_true", help="print the JSON on one line")
+    parser.set_defaults(func=_transfer)
+
+
+SUBCOMMANDS: list[Callable[[Subparsers], None]] = [
+    add_serve_command,
+    add_db_command,
+    add_demo_command,
+    add_ingest_command,
+    add_transfer_command,
+]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="gtp",
+        description="gtp: grasp transfer by parts. Settings come from GTP_* environment variables (see README).",
+    )
+    subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for add in SUBCOMMANDS:
+        add(subparsers)
+    return parser
+
+
+def _redacted(url: str) -> str:
+    from sqlalchemy.engine import make_url
+
+    return make_url(url).render_as_string(hide_password=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    args = build_parser().parse_args(argv)
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,43 @@
+"""The service's one error family: each class is a status code and a sentence saying what to change."""
+
+from __future__ import annotations
+
+
+class ServiceError(Exception):
+    """An error the user can fix; rendered as application/problem+json with this status."""
+
+    status: int = 400
+    title: str = "Bad request"
+    slug: str = "bad-request"
+
+    def __init__(self, detail: str) -> None:
+        super().__init__(detail)
+        self.detail = detail
+
+    @property
+    def type(self) -> str:
+        return f"https://gtp.dev/problems/{self.slug}"
+
+
+class InvalidInput(ServiceError):
+    status, title, slug = 422, "Invalid input", "invalid-input"
+
+
+class InvalidMesh(ServiceError):
+    status, title, slug = 422, "Unusable mesh", "invalid-mesh"
+
+
+class UnsupportedMediaType(ServiceError):
+    status, title, slug = 415, "Unsupported mesh format", "unsupported-format"
+
+
+class PayloadTooLarge(ServiceError):
+    status, title, slug = 413, "Upload too large", "too-large"
+
+
+class NotFound(ServiceError):
+    status, title, slug = 404, "Not found", "not-found"
+
+
+class Unauthorized(ServiceError):
+    status, title, slug = 401, "Unauthorized", "unauthorized"

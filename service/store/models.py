@@ -1,0 +1,92 @@
+"""Tables: objects, their parts (superquadric, occupancy bits, faces, sample points), and grasps."""
+
+from __future__ import annotations
+
+from datetime import datetime
+
+import sqlalchemy as sa
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
+
+NAMING = {
+    "ix": "ix_%(column_0_label)s",
+    "uq": "uq_%(table_name)s_%(column_0_name)s",
+    "ck": "ck_%(table_name)s_%(constraint_name)s",
+    "fk": "fk_%(table_name)s_%(column_0_name)s_%(referred_table_name)s",
+    "pk": "pk_%(table_name)s",
+}
+
+
+class Base(DeclarativeBase):
+    metadata = sa.MetaData(naming_convention=NAMING)
+
+
+class ObjectRow(Base):
+    """A stored object: one uploaded mesh, identified by the sha256 of its bytes."""
+
+    __tablename__ = "objects"
+    # Ids are never reused after a delete (clients keep source_part_id / source_grasp_id).
+    __table_args__ = {"sqlite_autoincrement": True}
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    name: Mapped[str] = mapped_column(sa.String(200))
+    category: Mapped[str | None] = mapped_column(sa.String(100), index=True)
+    sha256: Mapped[str] = mapped_column(sa.String(64), unique=True)
+    format: Mapped[str] = mapped_column(sa.String(8))
+    n_faces: Mapped[int]
+    watertight: Mapped[bool]
+    created_at: Mapped[datetime] = mapped_column(sa.DateTime(timezone=True), server_default=sa.func.now())
+
+    parts: Mapped[list[PartRow]] = relationship(
+        back_populates="object", order_by="PartRow.index", passive_deletes=True, cascade="all, delete-orphan"
+    )
+
+
+class PartRow(Base):
+    """One part of a stored object.
+
+    rotation     : 9 floats, world_from_part by rows
+    occupancy    : gtp.similarity.N_BYTES packed bits used for ranking
+    face_indices : int32 bytes, the object's faces in this part
+    points       : float32 bytes, (n, 3) surface sample of the part
+    """
+
+    __tablename__ = "parts"
+    __table_args__ = (sa.UniqueConstraint("object_id", "index"), {"sqlite_autoincrement": True})
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    object_id: Mapped[int] = mapped_column(sa.ForeignKey("objects.id", ondelete="CASCADE"), index=True)
+    index: Mapped[int]
+    e1: Mapped[float] = mapped_column(sa.Float)
+    e2: Mapped[float] = mapped_column(sa.Float)
+    a1: Mapped[float] = mapped_column(sa.Float)
+    a2: Mapped[float] = mapped_column(sa.Float)
+    a3: Mapped[float] = mapped_column(sa.Float)
+    rotation: Mapped[list[float]] = mapped_column(sa.JSON)
+    translation: Mapped[list[float]] = mapped_column(sa.JSON)
+    n_faces: Mapped[int]
+    n_grasps: Mapped[int]
+    occupancy: Mapped[bytes] = mapped_column(sa.LargeBinary)
+    face_indices: Mapped[bytes] = mapped_column(sa.LargeBinary)
+    points: Mapped[bytes] = mapped_column(sa.LargeBinary)
+
+    object: Mapped[ObjectRow] = relationship(back_populates="parts")
+    grasps: Mapped[list[GraspRow]] = relationship(
+        back_populates="part", order_by="GraspRow.id", passive_deletes=True, cascade="all, delete-orphan"
+    )
+
+
+class GraspRow(Base):
+    """One stored grasp of a part: contacts and normals as 6 floats each (jaw 1 then jaw 2)."""
+
+    __tablename__ = "grasps"
+    __table_args__ = {"sqlite_autoincrement": True}
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    part_id: Mapped[int] = mapped_column(sa.ForeignKey("parts.id", ondelete="CASCADE"), index=True)
+    contacts: Mapped[list[float]] = mapped_column(sa.JSON)
+    normals: Mapped[list[float]] = mapped_column(sa.JSON)
+    faces: Mapped[list[int]] = mapped_column(sa.JSON)
+    width: Mapped[float] = mapped_column(sa.Float)
+    quality: Mapped[float] = mapped_column(sa.Float)
+
+    part: Mapped[PartRow] = relationship(back_populates="grasps")

@@ -1,0 +1,201 @@
+"""Every query of the service. Functions take a Session; the caller owns the transaction."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import sqlalchemy as sa
+from sqlalchemy.orm import Session, defer, selectinload
+
+from gtp.grasps import Grasps
+from gtp.superquadric import Superquadric
+from service.store.models import GraspRow, ObjectRow, PartRow
+
+
+@dataclass(frozen=True)
+class NewPart:
+    """A part to store with its grasps.
+
+    face_indices : (f_p,) int faces of the object in this part
+    points       : (n_p, 3) float surface sample
+    occupancy    : (N_BYTES,) uint8 packed occupancy bits
+    """
+
+    index: int
+    superquadric: Superquadric
+    face_indices: np.ndarray
+    points: np.ndarray
+    occupancy: np.ndarray
+    grasps: Grasps
+
+
+@dataclass(frozen=True)
+class OccupancyTable:
+    """Every stored part's ranking key: (N,) int part ids, (N,) int object ids, (N, B) uint8 bits."""
+
+    part_ids: np.ndarray
+    object_ids: np.ndarray
+    bits: np.ndarray
+
+
+# ---- objects ------------------------------------------------------------------------------------
+def find_object_by_sha256(session: Session, sha256: str) -> ObjectRow | None:
+    return session.scalars(
+        sa.select(ObjectRow).where(ObjectRow.sha256 == sha256).options(_parts_without_blobs())
+    ).one_or_none()
+
+
+def insert_object(
+    session: Session,
+    *,
+    name: str,
+    category: str | None,
+    sha256: str,
+    format: str,
+    n_faces: int,
+    watertight: bool,
+    parts: Sequence[NewPart],
+) -> ObjectRow:
+    """The new object row with its parts and grasps, flushed (ids assigned) but not committed."""
+    row = ObjectRow(
+        name=name, category=category, sha256=sha256, format=format, n_faces=n_faces, watertight=watertight
+    )
+    for part in parts:
+        sq = part.superquadric
+        part_row = PartRow(
+            index=int(part.index),
+            e1=float(sq.shape[0]),
+            e2=float(sq.shape[1]),
+            a1=float(sq.scale[0]),
+            a2=float(sq.scale[1]),
+            a3=float(sq.scale[2]),
+            rotation=sq.rotation.ravel().tolist(),
+            translation=sq.translation.tolist(),
+            n_faces=int(len(part.face_indices)),
+            n_grasps=len(part.grasps),
+            occupancy=np.ascontiguousarray(part.occupancy, dtype=np.uint8).tobytes(),
+            face_indices=np.ascontiguousarray(part.face_indices, dtype=np.int32).tobytes(),
+            points=np.ascontiguousarray(part.points, dtype=np.float32).tobytes(),
+        )
+        g = part.grasps
+        contacts, normals = g.contacts.reshape(-1, 6).tolist(), g.normals.reshape(-1, 6).tolist()
+        faces, width, quality = g.faces.reshape(-1, 2).tolist(), g.width.tolist(), g.quality.tolist()
+        part_row.grasps = [
+            GraspRow(contacts=c, normals=n, faces=f, width=w, quality=q)
+            for c, n, f, w, q in zip(contacts, normals, faces, width, quality, strict=True)
+        ]
+        row.parts.append(part_row)
+    session.add(row)
+    session.flush()
+    return row
+
+
+def list_objects(session: Session, *, limit: int, offset: int) -> list[ObjectRow]:
+    query = sa.select(ObjectRow).order_by(ObjectRow.id).limit(limit).offset(offset)
+    return list(session.scalars(query))
+
+
+def get_object(session: Session, object_id: int) -> ObjectRow | None:
+    query = sa.select(ObjectRow).where(ObjectRow.id == object_id).options(_parts_without_blobs())
+    return session.scalars(query).one_or_none()
+
+
+def delete_object(session: Session, object_id: int) -> bool:
+    """True when the object existed; its parts and grasps go with it (ON DELETE CASCADE)."""
+    result = session.execute(sa.delete(ObjectRow).where(ObjectRow.id == object_id))
+    return bool(result.rowcount)  # type: ignore[attr-defined]
+
+
+def count_rows(session: Session) -> tuple[int, int]:
+    """(objects, parts) stored."""
+    n_objects = session.scalar(sa.select(sa.func.count()).select_from(ObjectRow)) or 0
+    n_parts = session.scalar(sa.select(sa.func.count()).select_from(PartRow)) or 0
+    return int(n_objects), int(n_parts)
+
+
+# ---- parts --------------------------------------------------------------------------------------
+def list_parts(session: Session, *, limit: int, offset: int, category: str | None) -> list[PartRow]:
+    query = sa.select(PartRow).options(*_blobs_deferred()).order_by(PartRow.id)
+    if category is not None:
+        query = query.join(ObjectRow).where(ObjectRow.category == category)
+    return list(session.scalars(query.limit(limit).offset(offset)))
+
+
+def get_part(session: Session, part_id: int) -> PartRow | None:
+    query = (
+        sa.select(PartRow)
+        .where(PartRow.id == part_id)
+        .options(*_blobs_deferred(), selectinload(PartRow.grasps))
+    )
+    return session.scalars(query).one_or_none()
+
+
+def get_parts_with_grasps(session: Session, part_ids: Sequence[int]) -> dict[int, PartRow]:
+    """Stored parts by id, with their grasps, blobs and object loaded."""
+    if not part_ids:
+        return {}
+    query = (
+        sa.select(PartRow)
+        .where(PartRow.id.in_([int(i) for i in part_ids]))
+        .options(selectinload(PartRow.grasps), selectinload(PartRow.object))
+    )
+    return {row.id: row for row in session.scalars(query)}
+
+
+def parts_token(session: Session) -> tuple[int, int]:
+    """(count, max id) of the parts table: changes whenever parts are added or removed."""
+    count, top = session.execute(sa.select(sa.func.count(PartRow.id), sa.func.max(PartRow.id))).one()
+    return int(count or 0), int(top or 0)
+
+
+def load_occupancy(session: Session, n_bytes: int) -> OccupancyTable:
+    """Every part's ranking key, ordered by part id."""
+    rows = session.execute(
+        sa.select(PartRow.id, PartRow.object_id, PartRow.occupancy).order_by(PartRow.id)
+    ).all()
+    bits = np.zeros((len(rows), n_bytes), dtype=np.uint8)
+    for i, row in enumerate(rows):
+        bits[i] = np.frombuffer(row.occupancy, dtype=np.uint8)
+    return OccupancyTable(
+        part_ids=np.array([r.id for r in rows], dtype=np.int64),
+        object_ids=np.array([r.object_id for r in rows], dtype=np.int64),
+        bits=bits,
+    )
+
+
+# ---- rows to values -----------------------------------------------------------------------------
+def superquadric_of(row: PartRow) -> Superquadric:
+    rotation = np.asarray(row.rotation, dtype=np.float64).reshape(3, 3)
+    return Superquadric([row.e1, row.e2], [row.a1, row.a2, row.a3], rotation, row.translation)
+
+
+def grasps_of(row: PartRow) -> tuple[Grasps, np.ndarray]:
+    """The part's stored grasps and (k,) int their ids."""
+    if not row.grasps:
+        return Grasps.empty(), np.zeros(0, dtype=np.int64)
+    contacts = np.array([g.contacts for g in row.grasps], dtype=np.float64).reshape(-1, 2, 3)
+    normals = np.array([g.normals for g in row.grasps], dtype=np.float64).reshape(-1, 2, 3)
+    quality = np.array([g.quality for g in row.grasps], dtype=np.float64)
+    faces = np.array([g.faces for g in row.grasps], dtype=np.int64).reshape(-1, 2)
+    ids = np.array([g.id for g in row.grasps], dtype=np.int64)
+    return Grasps(contacts=contacts, normals=normals, quality=quality, faces=faces), ids
+
+
+def face_indices_of(row: PartRow) -> np.ndarray:
+    """(f_p,) int faces of the stored object in this part."""
+    return np.frombuffer(row.face_indices, dtype=np.int32).astype(np.int64)
+
+
+def points_of(row: PartRow) -> np.ndarray:
+    """(n_p, 3) float stored surface sample of the part."""
+    return np.frombuffer(row.points, dtype=np.float32).reshape(-1, 3).astype(np.float64)
+
+
+def _blobs_deferred() -> tuple:
+    return defer(PartRow.face_indices), defer(PartRow.points), defer(PartRow.occupancy)
+
+
+def _parts_without_blobs():  # type: ignore[no-untyped-def]
+    return selectinload(ObjectRow.parts).options(*_blobs_deferred())

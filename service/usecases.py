@@ -1,0 +1,429 @@
+"""What the service does, independent of HTTP: store, look up, segment, plan and transfer.
+
+Routes and the CLI call these; `gtp eval` calls `transfer_mesh` with the same code path as
+POST /transfer.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import PurePath
+
+import numpy as np
+import trimesh
+from sqlalchemy.exc import IntegrityError
+
+from gtp.meshio import LoadedMesh, MeshError, UnsupportedFormat, load_mesh, normalise_format
+from service.errors import InvalidMesh, NotFound, PayloadTooLarge, UnsupportedMediaType
+from service.ranking import PartIndex
+from service.settings import Settings
+from service.store import Database, repositories
+from service.store.models import ObjectRow, PartRow
+
+log = logging.getLogger("gtp.service")
+
+# Grasps planned directly on a query part that nothing stored matched.
+PLANNED_PER_PART = 32
+
+
+@dataclass
+class Service:
+    """The settings, the database and the in-memory ranking keys: what every use-case needs."""
+
+    settings: Settings
+    db: Database
+    index: PartIndex
+
+    @classmethod
+    def from_settings(cls, settings: Settings | None = None) -> Service:
+        from gtp.similarity import N_BYTES
+
+        settings = settings or Settings()
+        db = Database(settings.database_url, busy_timeout_ms=settings.sqlite_busy_timeout_ms)
+        return cls(settings=settings, db=db, index=PartIndex(N_BYTES))
+
+    def close(self) -> None:
+        self.db.dispose()
+
+
+# ---- reading meshes -----------------------------------------------------------------------------
+def mesh_format(filename: str | None, explicit: str | None) -> str:
+    """The format of an upload: the explicit field if given, else the file name's extension."""
+    candidate = explicit if explicit else (PurePath(filename).suffix if filename else "")
+    try:
+        return normalise_format(candidate)
+    except UnsupportedFormat as error:
+        raise UnsupportedMediaType(str(error)) from error
+
+
+def read_mesh(service: Service, data: bytes, file_format: str) -> LoadedMesh:
+    """The cleaned mesh in the uploaded bytes, or a 4xx error saying what to change."""
+    limit = service.settings.max_upload_bytes
+    if len(data) > limit:
+        raise PayloadTooLarge(
+            f"the upload is {len(data)} bytes, over the limit of {limit}; send a smaller mesh"
+        )
+    try:
+        return load_mesh(data, file_format, max_faces=service.settings.max_faces)
+    except UnsupportedFormat as error:
+        raise UnsupportedMediaType(str(error)) from error
+    except MeshError as error:
+        raise InvalidMesh(str(error)) from error
+
+
+# ---- segmentation and direct planning -----------------------------------------------------------
+def segment(service: Service, mesh: trimesh.Trimesh):  # -> gtp.segmentation.Segmentation
+    """The mesh's parts, seeded by the service's seed."""
+    from gtp.segmentation import segment_mesh
+
+    return segment_mesh(mesh, seed=service.settings.seed)
+
+
+def plan(service: Service, mesh: trimesh.Trimesh, n: int, *, gripper_width: float, mu: float):
+    """PlanResult of direct planning of n grasps on the whole mesh."""
+    from gtp.grasps import plan_grasps
+
+    rng = np.random.default_rng(service.settings.seed)
+    return plan_grasps(mesh, n, gripper_width=gripper_width, mu=mu, rng=rng)
+
+
+# ---- objects and parts --------------------------------------------------------------------------
+@dataclass(frozen=True)
+class StoredObject:
+    """An object row with its parts; `created` is False when the same bytes were already stored."""
+
+    row: ObjectRow
+    created: bool
+
+
+def store_object(
+    service: Service,
+    data: bytes,
+    loaded: LoadedMesh,
+    *,
+    name: str,
+    category: str | None,
+    grasps_per_part: int,
+    gripper_width: float,
+    mu: float,
+) -> StoredObject:
+    """Segment the mesh, plan grasps per part and store it all in one transaction.
+
+    The same bytes again give the stored object back. The expensive work runs outside the write
+    lock; the write re-checks the sha256 under the lock (SQLite) or relies on the unique index (Postgres).
+    """
+    from gtp.grasps import plan_part_grasps
+    from gtp.similarity import occupancy_bits
+
+    sha256 = hashlib.sha256(data).hexdigest()
+    with service.db.read() as session:
+        existing = repositories.find_object_by_sha256(session, sha256)
+    if existing is not None:
+        return StoredObject(existing, created=False)
+
+    mesh = loaded.mesh
+    segmentation = segment(service, mesh)
+    rng = np.random.default_rng(service.settings.seed)
+    per_part = plan_part_grasps(
+        mesh, segmentation.face_labels, grasps_per_part, gripper_width=gripper_width, mu=mu, rng=rng
+    )
+    new_parts = [
+        repositories.NewPart(
+            index=part.index,
+            superquadric=part.superquadric,
+            face_indices=part.face_indices,
+            points=part.points,
+            occupancy=occupancy_bits(part.superquadric),
+            grasps=per_part[part.index],
+        )
+        for part in segmentation.parts
+    ]
+    try:
+        with service.db.write() as session:
+            existing = repositories.find_object_by_sha256(session, sha256)
+            if existing is not None:
+                return StoredObject(existing, created=False)
+            row = repositories.insert_object(
+                session,
+                name=name,
+                category=category,
+                sha256=sha256,
+                format=loaded.format,
+                n_faces=len(mesh.faces),
+                watertight=loaded.watertight,
+                parts=new_parts,
+            )
+    except IntegrityError:
+        # Postgres: a concurrent request stored the same bytes first; its object is the answer.
+        with service.db.read() as session:
+            existing = repositories.find_object_by_sha256(session, sha256)
+        if existing is None:
+            raise
+        return StoredObject(existing, created=False)
+    service.index.invalidate()
+    log.info("stored object %d %r: %d parts", row.id, name, len(new_parts))
+    return StoredObject(row, created=True)
+
+
+def list_objects(service: Service, *, limit: int, offset: int) -> list[ObjectRow]:
+    with service.db.read() as session:
+        return repositories.list_objects(session, limit=limit, offset=offset)
+
+
+def get_object(service: Service, object_id: int) -> ObjectRow:
+    with service.db.read() as session:
+        row = repositories.get_object(session, object_id)
+    if row is None:
+        raise NotFound(f"there is no object {object_id}; GET /objects lists the stored ones")
+    return row
+
+
+def delete_object(service: Service, object_id: int) -> None:
+    with service.db.write() as session:
+        deleted = repositories.delete_object(session, object_id)
+    if not deleted:
+        raise NotFound(f"there is no object {object_id}; GET /objects lists the stored ones")
+    service.index.invalidate()
+
+
+def list_parts(service: Service, *, limit: int, offset: int, category: str | None) -> list[PartRow]:
+    with service.db.read() as session:
+        return repositories.list_parts(session, limit=limit, offset=offset, category=category)
+
+
+def get_part(service: Service, part_id: int) -> PartRow:
+    with service.db.read() as session:
+        row = repositories.get_part(session, part_id)
+    if row is None:
+        raise NotFound(f"there is no part {part_id}; GET /parts lists the stored ones")
+    return row
+
+
+def health(service: Service) -> dict[str, object]:
+    with service.db.read() as session:
+        n_objects, n_parts = repositories.count_rows(session)
+    return {"status": "ok", "database": service.db.kind, "objects": n_objects, "parts": n_parts}
+
+
+# ---- transfer -----------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Match:
+    """A stored part ranked for a query part; distance in [0, 1] (0: same normalised solid)."""
+
+    part_id: int
+    object_id: int
+    object_name: str
+    distance: float
+
+
+@dataclass(frozen=True)
+class TransferOutcome:
+    """Grasps for a query mesh, carried over from stored parts or planned where nothing matched.
+
+    segmentation    : the query's parts
+    matches         : per query part, its ranked stored parts
+    grasps          : k valid grasps, best quality first
+    query_part      : (k,) int query part index of each grasp
+    transferred     : (k,) bool, True when carried over from a stored grasp
+    source_part_id  : (k,) int stored part id, -1 for planned grasps
+    source_grasp_id : (k,) int stored grasp id, -1 for planned grasps
+    attempted       : stored grasps carried over; valid: those that came out valid
+    """
+
+    segmentation: object
+    matches: list[list[Match]]
+    grasps: object
+    query_part: np.ndarray
+    transferred: np.ndarray
+    source_part_id: np.ndarray
+    source_grasp_id: np.ndarray
+    attempted: int
+    valid: int
+    timing_ms: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class _StoredPart:
+    superquadric: object
+    grasps: object
+    grasp_ids: np.ndarray
+    object_id: int
+    object_name: str
+
+
+def transfer_mesh(
+    service: Service,
+    mesh: trimesh.Trimesh,
+    *,
+    top_k: int = 3,
+    max_grasps: int = 100,
+    gripper_width: float = 0.085,
+    mu: float = 0.5,
+    exclude_object_ids: Iterable[int] = (),
+    method: str = "paper",
+    seed: int | None = None,
+) -> TransferOutcome:
+    """Grasps for the mesh from the stored parts most similar to each of its parts.
+
+    A query part that matches nothing stored, or whose carried-over grasps all came out invalid, gets
+    grasps planned directly on it (not counted in attempted / valid).
+    """
+    from gtp.transfer import transfer_grasps
+
+    from gtp.grasps import Grasps, assign_grasps, plan_grasps
+    from gtp.rays import RayCaster
+    from gtp.segmentation import segment_mesh
+    from gtp.similarity import occupancy_bits, rank_parts
+
+    seed = service.settings.seed if seed is None else seed
+    start = time.perf_counter()
+    segmentation = segment_mesh(mesh, seed=seed)
+    segmented = time.perf_counter()
+
+    excluded = np.array(sorted({int(i) for i in exclude_object_ids}), dtype=np.int64)
+    matches: list[list[Match]] = []
+    with service.db.read() as session:
+        table = service.index.table(session)
+        candidates = np.flatnonzero(~np.isin(table.object_ids, excluded))  # (c,) rows of the table
+        ranked: list[list[tuple[int, float]]] = []
+        for part in segmentation.parts:
+            if len(candidates) == 0:
+                ranked.append([])
+                continue
+            order, distances = rank_parts(occupancy_bits(part.superquadric), table.bits[candidates], top_k)
+            ids = table.part_ids[candidates[order]]
+            ranked.append([(int(i), float(d)) for i, d in zip(ids, distances, strict=True)])
+        rows = repositories.get_parts_with_grasps(session, sorted({i for r in ranked for i, _ in r}))
+        stored: dict[int, _StoredPart] = {}
+        for part_id, row in rows.items():
+            grasps, grasp_ids = repositories.grasps_of(row)
+            stored[part_id] = _StoredPart(
+                repositories.superquadric_of(row), grasps, grasp_ids, row.object_id, row.object.name
+            )
+    for r in ranked:
+        # A part deleted between ranking and loading is skipped.
+        matches.append([Match(i, stored[i].object_id, stored[i].object_name, d) for i, d in r if i in stored])
+    matched = time.perf_counter()
+
+    found: list = []
+    query_part: list[np.ndarray] = []
+    source_part: list[np.ndarray] = []
+    source_grasp: list[np.ndarray] = []
+    attempted = valid = 0
+    for part, part_matches in zip(segmentation.parts, matches, strict=True):
+        if part.n_faces == 0:
+            continue
+        for match in part_matches:
+            source = stored[match.part_id]
+            if len(source.grasps) == 0:
+                continue
+            result = transfer_grasps(
+                source.superquadric,
+                source.grasps,
+                part.superquadric,
+                mesh,
+                part.face_indices,
+                gripper_width=gripper_width,
+                mu=mu,
+                method=method,
+            )
+            attempted += int(result.attempted)
+            valid += int(result.valid)
+            if len(result.grasps):
+                k = len(result.grasps)
+                found.append(result.grasps)
+                query_part.append(np.full(k, part.index, dtype=np.int64))
+                source_part.append(np.full(k, match.part_id, dtype=np.int64))
+                source_grasp.append(source.grasp_ids[np.asarray(result.source_index, dtype=np.int64)])
+    transferred_parts = {int(q[0]) for q in query_part}
+    n_transferred = sum(len(g) for g in found)
+    transfered_at = time.perf_counter()
+
+    needy = [p for p in segmentation.parts if p.n_faces > 0 and p.index not in transferred_parts]
+    if needy:
+        caster = RayCaster(mesh)
+        rng = np.random.default_rng(seed)
+        for part in needy:
+            n = min(max_grasps, PLANNED_PER_PART)
+            result = plan_grasps(
+                mesh, n, gripper_width=gripper_width, mu=mu, rng=rng, caster=caster, faces=part.face_indices
+            )
+            mine = result.grasps.take(assign_grasps(result.grasps, segmentation.face_labels) == part.index)
+            if len(mine):
+                found.append(mine)
+                query_part.append(np.full(len(mine), part.index, dtype=np.int64))
+                source_part.append(np.full(len(mine), -1, dtype=np.int64))
+                source_grasp.append(np.full(len(mine), -1, dtype=np.int64))
+    planned_at = time.perf_counter()
+
+    grasps = Grasps.concatenate(found)
+    k = len(grasps)
+    flags = np.zeros(k, dtype=bool)
+    flags[:n_transferred] = True
+    q = np.concatenate(query_part) if query_part else np.zeros(0, dtype=np.int64)
+    sp = np.concatenate(source_part) if source_part else np.zeros(0, dtype=np.int64)
+    sg = np.concatenate(source_grasp) if source_grasp else np.zeros(0, dtype=np.int64)
+    order = np.argsort(-grasps.quality, kind="stable")[:max_grasps]
+    done = time.perf_counter()
+    timing = {
+        "segment": (segmented - start) * 1e3,
+        "match": (matched - segmented) * 1e3,
+        "transfer": (transfered_at - matched) * 1e3,
+        "plan": (planned_at - transfered_at) * 1e3,
+        "total": (done - start) * 1e3,
+    }
+    return TransferOutcome(
+        segmentation=segmentation,
+        matches=matches,
+        grasps=grasps.take(order),
+        query_part=q[order],
+        transferred=flags[order],
+        source_part_id=sp[order],
+        source_grasp_id=sg[order],
+        attempted=attempted,
+        valid=valid,
+        timing_ms=timing,
+    )
+
+
+# ---- bulk loading -------------------------------------------------------------------------------
+def load_demo(service: Service) -> list[StoredObject]:
+    """Store the demo catalog through the same path as POST /parts; nothing new on a re-run."""
+    from gtp.catalog import demo_catalog
+
+    stored = []
+    for item in demo_catalog():
+        data = _export_ply(item.mesh)
+        loaded = read_mesh(service, data, "ply")
+        stored.append(
+            store_object(
+                service,
+                data,
+                loaded,
+                name=item.name,
+                category=item.category,
+                grasps_per_part=service.settings.grasps_per_part,
+                gripper_width=0.085,
+                mu=0.5,
+            )
+        )
+    return stored
+
+
+def _export_ply(mesh: trimesh.Trimesh) -> bytes:
+    data = mesh.export(file_type="ply", encoding="binary")
+    return data if isinstance(data, bytes) else data.encode()
+
+
+def sha256_of(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def stored_sha256s(service: Service, candidates: Sequence[str]) -> set[str]:
+    """The candidates already stored."""
+    with service.db.read() as session:
+        return {s for s in candidates if repositories.find_object_by_sha256(session, s) is not None}
