@@ -140,7 +140,8 @@ def create_app(settings: Settings | None = None, service: Service | None = None)
             size += len(chunk)
             if size > limit:
                 raise PayloadTooLarge(
-                    f"the mesh file is over {limit} bytes (GTP_MAX_UPLOAD_BYTES); send a smaller or simplified mesh"
+                    f"the mesh file is over {limit} bytes (GTP_MAX_UPLOAD_BYTES); "
+                    "send a smaller or simplified mesh"
                 )
             chunks.append(chunk)
         return b"".join(chunks), fmt

@@ -45,8 +45,9 @@ def _serve(args: argparse.Namespace) -> int:
         banner = "!" * 78
         print(
             f"{banner}\n"
-            "WARNING: GTP_API_KEY is not set: anyone who can reach this server can store and delete objects.\n"
-            "         Set GTP_API_KEY=<a long random secret> to require 'Authorization: Bearer <key>' on writes.\n"
+            "WARNING: GTP_API_KEY is not set: anyone who can reach this server can store and\n"
+            "         delete objects. Set GTP_API_KEY=<a long random secret> to require\n"
+            "         'Authorization: Bearer <key>' on writes.\n"
             f"{banner}",
             file=sys.stderr,
             flush=True,
@@ -240,7 +241,8 @@ SUBCOMMANDS: list[Callable[[Subparsers], None]] = [
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="gtp",
-        description="gtp: grasp transfer by parts. Settings come from GTP_* environment variables (see README).",
+        description="gtp: grasp transfer by parts. Settings come from GTP_* environment variables "
+        "(see README).",
     )
     subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for add in SUBCOMMANDS:
