@@ -54,14 +54,18 @@ def _axis_rotations(angles: np.ndarray) -> tuple[np.ndarray, ...]:
 
 
 class _Objective:
-    """Residuals r_i = (a1 a2 a3)^(1/4) (F_i^e1 - 1) and their Jacobian, sharing one evaluation."""
+    """Residuals r_i = (a1 a2 a3)^(1/4) (F_i^e1 - 1) and their Jacobian, sharing one evaluation.
+
+    Arrays are laid out coordinate-major, (3, n) points and (11, n) Jacobian rows, so every
+    per-coordinate operation runs over contiguous memory.
+    """
 
     def __init__(self, points: np.ndarray, base: np.ndarray):
-        self.points = points  # (n, 3) normalised
+        self.points_t = np.ascontiguousarray(points.T)  # (3, n) normalised
         self.base = base  # (3, 3) initial world_from_part rotation
         self._x: np.ndarray | None = None
         self._r: np.ndarray | None = None
-        self._j: np.ndarray | None = None
+        self._jt: np.ndarray | None = None
 
     def rotation(self, x: np.ndarray) -> np.ndarray:
         rx, ry, rz, *_ = _axis_rotations(x[5:8])
@@ -70,62 +74,69 @@ class _Objective:
     def _evaluate(self, x: np.ndarray) -> None:
         if self._x is not None and np.array_equal(x, self._x):
             return
-        e1, e2 = x[0], x[1]
-        a = x[2:5]
+        e1, e2 = float(x[0]), float(x[1])
+        a1, a2, a3 = float(x[2]), float(x[3]), float(x[4])
         rx, ry, rz, drx, dry, drz = _axis_rotations(x[5:8])
         m = rx @ ry @ rz
         rot = self.base @ m
-        p0 = (self.points - x[8:11]) @ self.base  # (n, 3)
-        q = p0 @ m  # (n, 3) part-frame points
+        p0 = self.base.T @ (self.points_t - x[8:11, None])  # (3, n) in the initial frame
+        q = m.T @ p0  # (3, n) part-frame points
         absq = np.maximum(np.abs(q), _TINY)
-        sgn = np.where(q < 0, -1.0, 1.0)
-        ax = absq / a  # (n, 3)
-        lax = np.log(ax)
-        u = np.exp((2.0 / e2) * lax[:, 0])
-        v = np.exp((2.0 / e2) * lax[:, 1])
-        w = np.exp((2.0 / e1) * lax[:, 2])
+        inv_q = np.copysign(1.0 / absq, q)  # sign(q) / |q|
+        lx = np.log(absq[0] / a1)
+        ly = np.log(absq[1] / a2)
+        lz = np.log(absq[2] / a3)
+        u = np.exp((2.0 / e2) * lx)
+        v = np.exp((2.0 / e2) * ly)
+        w = np.exp((2.0 / e1) * lz)
         big_a = np.maximum(u + v, _TINY)
         log_a = np.log(big_a)
         big_b = np.exp((e2 / e1) * log_a)
         f = np.maximum(big_b + w, _TINY)
         log_f = np.log(f)
         g = np.exp(e1 * log_f)
-        s = (a[0] * a[1] * a[2]) ** 0.25
-        self._r = s * (g - 1.0)
+        s = (a1 * a2 * a3) ** 0.25
+        gm1 = g - 1.0
+        self._r = s * gm1
 
-        # dF with respect to the part-frame coordinates and the scales.
-        ba = big_b / big_a
-        df_dq = np.column_stack(
-            ((2.0 / e1) * ba * u * sgn[:, 0] / absq[:, 0], (2.0 / e1) * ba * v * sgn[:, 1] / absq[:, 1],
-             (2.0 / e1) * w * sgn[:, 2] / absq[:, 2])
-        )
-        df_da = np.column_stack(
-            (-(2.0 / e1) * ba * u / a[0], -(2.0 / e1) * ba * v / a[1], -(2.0 / e1) * w / a[2])
-        )
-        da_de2 = -(2.0 / e2**2) * (u * lax[:, 0] + v * lax[:, 1])
+        k = 2.0 / e1
+        bu = k * (big_b / big_a) * u  # (n,) common factors of dF/dq and dF/da
+        bv = k * (big_b / big_a) * v
+        kw = k * w
+        sdg = s * e1 * g / f  # s * dG/dF
+        jt = np.empty((_N_PARAMS, q.shape[1]))
+        da_de2 = -(2.0 / e2**2) * (u * lx + v * ly)
         df_de2 = big_b * (log_a / e1 + (e2 / e1) * da_de2 / big_a)
-        df_de1 = -(e2 / e1**2) * log_a * big_b - (2.0 / e1**2) * lax[:, 2] * w
-        dg_df = e1 * g / f
-        jac = np.empty((len(q), _N_PARAMS))
-        jac[:, 0] = s * g * (log_f + e1 * df_de1 / f)
-        jac[:, 1] = s * dg_df * df_de2
-        jac[:, 2:5] = s * dg_df[:, None] * df_da + (g - 1.0)[:, None] * (s / (4.0 * a))[None, :]
-        dg_dq = dg_df[:, None] * df_dq  # (n, 3)
-        for col, dm in zip((5, 6, 7), (drx @ ry @ rz, rx @ dry @ rz, rx @ ry @ drz), strict=True):
-            jac[:, col] = s * np.einsum("nk,nk->n", dg_dq, p0 @ dm)
-        jac[:, 8:11] = -s * dg_dq @ rot.T
+        df_de1 = -(e2 / e1**2) * log_a * big_b - (2.0 / e1**2) * lz * w
+        jt[0] = s * g * (log_f + e1 * df_de1 / f)
+        jt[1] = sdg * df_de2
+        jt[2] = -sdg * bu / a1 + gm1 * (s / (4.0 * a1))
+        jt[3] = -sdg * bv / a2 + gm1 * (s / (4.0 * a2))
+        jt[4] = -sdg * kw / a3 + gm1 * (s / (4.0 * a3))
+        sdq = np.empty_like(q)  # (3, n) s * dG/dq
+        sdq[0] = sdg * bu * inv_q[0]
+        sdq[1] = sdg * bv * inv_q[1]
+        sdq[2] = sdg * kw * inv_q[2]
+        for row, dm in zip((5, 6, 7), (drx @ ry @ rz, rx @ dry @ rz, rx @ ry @ drz), strict=True):
+            jt[row] = np.einsum("kn,kn->n", sdq, dm.T @ p0)
+        jt[8:11] = -(rot @ sdq)
         self._x = x.copy()
-        self._j = jac
+        self._jt = jt
 
     def residuals(self, x: np.ndarray) -> np.ndarray:
         self._evaluate(x)
         assert self._r is not None
         return self._r
 
-    def jacobian(self, x: np.ndarray) -> np.ndarray:
+    def jacobian_t(self, x: np.ndarray) -> np.ndarray:
+        """(11, n) transposed Jacobian."""
         self._evaluate(x)
-        assert self._j is not None
-        return self._j
+        assert self._jt is not None
+        return self._jt
+
+    def jacobian(self, x: np.ndarray) -> np.ndarray:
+        """(n, 11) Jacobian."""
+        return self.jacobian_t(x).T
 
 
 def _principal_frames(centred: np.ndarray) -> tuple[list[np.ndarray], bool]:
@@ -153,7 +164,9 @@ def _solve(points: np.ndarray, base: np.ndarray, solver: str) -> tuple[np.ndarra
     lower = np.concatenate(([tol.EPS_MIN] * 2, half * (1 - tol.SCALE_FREEDOM), [-np.pi] * 3, [-np.inf] * 3))
     upper = np.concatenate(([tol.EPS_MAX] * 2, half * (1 + tol.SCALE_FREEDOM), [np.pi] * 3, [np.inf] * 3))
     objective = _Objective(points, base)
-    if solver == "least_squares":
+    if solver == "lm":
+        x, ok = _projected_levenberg_marquardt(objective, x0, lower, upper)
+    elif solver == "least_squares":
         result = least_squares(
             objective.residuals, x0, jac=objective.jacobian, bounds=(lower, upper), method="trf",
             x_scale="jac", max_nfev=200, ftol=1e-8, xtol=1e-8, gtol=1e-8,
@@ -173,9 +186,51 @@ def _solve(points: np.ndarray, base: np.ndarray, solver: str) -> tuple[np.ndarra
         )
         x, ok = result.x, bool(result.success)
     else:
-        raise ValueError(f"solver must be 'least_squares' or 'lbfgsb', got {solver!r}")
+        raise ValueError(f"solver must be 'lm', 'least_squares' or 'lbfgsb', got {solver!r}")
     r = objective.residuals(x)
     return x, float(r @ r), ok, objective
+
+
+def _projected_levenberg_marquardt(
+    objective: _Objective, x0: np.ndarray, lower: np.ndarray, upper: np.ndarray, max_iter: int = 100
+) -> tuple[np.ndarray, bool]:
+    """Levenberg-Marquardt with Marquardt's diagonal scaling, each step clipped into the bounds.
+
+    On these 11-parameter problems it reaches the optimum of scipy's trust-region reflective solver in
+    the same number of steps at a fraction of the per-step overhead (bench/bench_fitting.py).
+    """
+    x = np.clip(x0, lower, upper)
+    r = objective.residuals(x)
+    cost = float(r @ r)
+    damping = 1e-3
+    for _ in range(max_iter):
+        jac_t = objective.jacobian_t(x)
+        grad = jac_t @ r
+        hess = jac_t @ jac_t.T
+        scale = np.maximum(np.diag(hess), 1e-12)
+        improved = False
+        while damping < 1e10:
+            try:
+                step = np.linalg.solve(hess + damping * np.diag(scale), -grad)
+            except np.linalg.LinAlgError:
+                damping *= 10.0
+                continue
+            candidate = np.clip(x + step, lower, upper)
+            r_new = objective.residuals(candidate)
+            cost_new = float(r_new @ r_new)
+            if cost_new < cost:
+                improved = True
+                break
+            damping *= 10.0
+        if not improved:
+            return x, True
+        moved = np.abs(candidate - x).max()
+        decrease = cost - cost_new
+        x, r, cost = candidate, r_new, cost_new
+        damping = max(damping / 10.0, 1e-9)
+        if decrease <= 1e-10 * max(cost, 1e-30) or moved <= 1e-9:
+            return x, True
+    return x, False
 
 
 def radial_errors(sq: Superquadric, points: np.ndarray) -> np.ndarray:
@@ -185,21 +240,22 @@ def radial_errors(sq: Superquadric, points: np.ndarray) -> np.ndarray:
     return np.linalg.norm(local, axis=1) * np.abs(1.0 - f ** (-sq.shape[0] / 2.0))
 
 
-def fit_superquadric(points: np.ndarray, *, solver: str = "least_squares") -> FitResult:
+def fit_superquadric(points: np.ndarray, *, solver: str = "lm", retry_poor: bool = True) -> FitResult:
     """FitResult of the study's objective on (n, 3) points; a fit that fails is returned, not raised.
 
     The points are centred on their centroid and scaled to unit size before the solver sees them.
     When the inertia axes leave the choice of the z axis ambiguous, or the first fit is poor, the other
-    axis choices are tried and the lowest objective is kept.
+    axis choices are tried and the lowest objective is kept. retry_poor=False tries them only when the
+    choice is ambiguous (for callers that fit many sets that are not superquadrics at all).
     """
     points = np.asanyarray(points, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] != 3:
         raise ValueError(f"points must have shape (n, 3), got {points.shape}")
     with _BLAS.limit(limits=1, user_api="blas"):
-        return _fit(points, solver)
+        return _fit(points, solver, retry_poor)
 
 
-def _fit(points: np.ndarray, solver: str) -> FitResult:
+def _fit(points: np.ndarray, solver: str, retry_poor: bool) -> FitResult:
     n = len(points)
     if n < _N_PARAMS or not np.all(np.isfinite(points)):
         return FitResult.failed(n)
@@ -214,7 +270,7 @@ def _fit(points: np.ndarray, solver: str) -> FitResult:
     best: tuple[float, Superquadric, bool] | None = None
     for index, base in enumerate(frames):
         if index > 0 and best is not None and not ambiguous:
-            if float(radial_errors(best[1], points).mean()) <= tol.FIT_RETRY_ERROR * size:
+            if not retry_poor or float(radial_errors(best[1], points).mean()) <= tol.FIT_RETRY_ERROR * size:
                 break
         x, cost, ok, objective = _solve(unit, base, solver)
         sq = Superquadric(x[0:2], x[2:5] * size, objective.rotation(x), x[8:11] * size + centroid)

@@ -100,7 +100,7 @@ class _Segmenter:
     def fit(self, members: np.ndarray) -> FitResult:
         if len(members) > self.params.fit_points:
             members = np.sort(self.rng.choice(members, self.params.fit_points, replace=False))
-        return fit_superquadric(self.points[members])
+        return fit_superquadric(self.points[members], retry_poor=False)
 
     def relative_error(self, fit: FitResult) -> float:
         return fit.error / self.diag if fit.converged else np.inf
