@@ -165,7 +165,7 @@ def store_object(
             raise
         return StoredObject(existing, created=False)
     service.index.invalidate()
-    log.info("stored object %d %r: %d parts", row.id, name, len(new_parts))
+    log.debug("stored object %d %r: %d parts", row.id, name, len(new_parts))
     return StoredObject(row, created=True)
 
 
