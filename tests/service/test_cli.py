@@ -76,3 +76,27 @@ def test_transfer_of_a_bad_file_says_why(env, tmp_path, capsys) -> None:
     path.write_bytes(b"")
     assert main(["transfer", str(path)]) == 2
     assert "empty" in capsys.readouterr().err
+
+
+def test_demo_stores_the_catalog_once(env, capsys) -> None:
+    assert main(["demo"]) == 0
+    first = capsys.readouterr().out.splitlines()
+    assert len(first) == 7 and all(line.strip().startswith("stored") for line in first)
+    assert main(["demo"]) == 0
+    second = capsys.readouterr().out.splitlines()
+    assert len(second) == 7 and all("already stored" in line for line in second)
+
+
+def test_serve_migrates_and_warns_without_a_key(env, monkeypatch, capsys) -> None:
+    import uvicorn
+
+    served = {}
+    monkeypatch.setattr(uvicorn, "run", lambda app, **kw: served.update(app=app, **kw))
+    assert main(["serve", "--port", "8123"]) == 0
+    err = capsys.readouterr().err
+    assert "WARNING: GTP_API_KEY is not set" in err
+    assert served["port"] == 8123 and served["host"] == "127.0.0.1"
+
+    monkeypatch.setenv("GTP_API_KEY", "k")
+    assert main(["serve"]) == 0
+    assert "GTP_API_KEY is not set" not in capsys.readouterr().err
