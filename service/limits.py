@@ -39,7 +39,7 @@ class UploadLimit:
         headers = dict(scope.get("headers") or [])
         declared = headers.get(b"content-length")
         if declared is not None and declared.isdigit() and int(declared) > self.max_body:
-            await self._refuse(send, int(declared))
+            await self._refuse(send, f"is {int(declared)} bytes")
             return
 
         received = 0
@@ -72,11 +72,11 @@ class UploadLimit:
             if not exceeded:
                 raise
         if exceeded and not started:
-            await self._refuse(send, received)
+            await self._refuse(send, f"passed {self.max_body} bytes")
 
-    async def _refuse(self, send: Send, size: int) -> None:
+    async def _refuse(self, send: Send, size: str) -> None:
         error = PayloadTooLarge(
-            f"the request body is over {size} bytes, more than the upload limit of {self.max_bytes} bytes "
+            f"the request body {size}, more than the upload limit of {self.max_bytes} bytes "
             "(GTP_MAX_UPLOAD_BYTES); send a smaller or simplified mesh"
         )
         body = problem_body(error)
