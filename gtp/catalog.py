@@ -100,10 +100,9 @@ def screwdriver() -> CatalogObject:
 def bottle() -> CatalogObject:
     profile = [(0.0, 0.0), (0.033, 0.0), (0.035, 0.003), (0.035, 0.150)]
     labels = [0, 0, 0]
-    for t in np.linspace(0, 1, 9)[1:]:
-        # The shoulder narrows along a smooth curve from the body's radius to the neck's.
-        profile.append((0.035 - (0.035 - 0.013) * (1 - np.cos(np.pi * t)) / 2, 0.150 + 0.040 * t))
-        labels.append(1)
+    # A conical shoulder from the body's radius to the neck's.
+    profile.append((0.013, 0.190))
+    labels.append(1)
     profile += [(0.013, 0.232), (0.0, 0.232)]
     labels += [2, 2]
     mesh, face_labels = _revolve(profile, labels)

@@ -192,9 +192,9 @@ def _solve(points: np.ndarray, base: np.ndarray, solver: str) -> tuple[np.ndarra
 
 
 def _projected_levenberg_marquardt(
-    objective: _Objective, x0: np.ndarray, lower: np.ndarray, upper: np.ndarray, max_iter: int = 100
+    objective: _Objective, x0: np.ndarray, lower: np.ndarray, upper: np.ndarray, max_iter: int = 60
 ) -> tuple[np.ndarray, bool]:
-    """Levenberg-Marquardt with Marquardt's diagonal scaling, each step clipped into the bounds.
+    """Levenberg-Marquardt with Marquardt's diagonal scaling and bounds (projected, active set).
 
     On these 11-parameter problems it reaches the optimum of scipy's trust-region reflective solver in
     the same number of steps at a fraction of the per-step overhead (bench/bench_fitting.py).
@@ -203,15 +203,23 @@ def _projected_levenberg_marquardt(
     r = objective.residuals(x)
     cost = float(r @ r)
     damping = 1e-3
+    span = upper - lower
+    margin = 1e-9 * np.where(np.isfinite(span), span, 1.0)
     for _ in range(max_iter):
         jac_t = objective.jacobian_t(x)
         grad = jac_t @ r
         hess = jac_t @ jac_t.T
         scale = np.maximum(np.diag(hess), 1e-12)
+        # Parameters held at a bound by the gradient stay there this step (projected Newton).
+        blocked = ((x <= lower + margin) & (grad > 0)) | ((x >= upper - margin) & (grad < 0))
+        free = ~blocked
         improved = False
-        while damping < 1e10:
+        while damping < 1e7:
+            step = np.zeros_like(x)
             try:
-                step = np.linalg.solve(hess + damping * np.diag(scale), -grad)
+                step[free] = np.linalg.solve(
+                    hess[np.ix_(free, free)] + damping * np.diag(scale[free]), -grad[free]
+                )
             except np.linalg.LinAlgError:
                 damping *= 10.0
                 continue
@@ -228,7 +236,7 @@ def _projected_levenberg_marquardt(
         decrease = cost - cost_new
         x, r, cost = candidate, r_new, cost_new
         damping = max(damping / 10.0, 1e-9)
-        if decrease <= 1e-10 * max(cost, 1e-30) or moved <= 1e-9:
+        if decrease <= 1e-6 * max(cost, 1e-30) or moved <= 1e-7:
             return x, True
     return x, False
 

@@ -31,13 +31,19 @@ class SegmentParams:
                     bounding diagonal, is below this
     min_points    : never split a subset into halves smaller than this
     merge_ratio   : merge two subsets when V(merged) <= merge_ratio * (V1 + V2)
+    merge_rule    : "volume" (the study's: the union's superquadric is no larger), "error" (the union
+                    fits about as well as the two apart: error <= merge_error_growth x basis) or "either"
+    merge_error_basis : "min" (the better-fitting of the two) or "mean" (their point-weighted mean)
     levels        : how many top levels of each merge tree to keep (k of METHOD.md)
     neighbours    : "adjacent" (spatially touching subsets) or "all"
     split_axes    : "primary" (the study's cut) or "best" (try the three inertial axes, keep the best)
+    split_positions : 1 cuts through the centroid (the study); n > 1 also tries the n - 1 places along
+                    the axis where the cross-section changes most, keeping the cut whose halves fit best
+    search_points : points per fit when comparing candidate cuts
     """
 
     n_samples: int = 3000
-    fit_points: int = 400
+    fit_points: int = 250
     max_depth: int = 4
     split_error: float = 0.004
     min_points: int = 40
@@ -45,6 +51,11 @@ class SegmentParams:
     levels: int = 1
     neighbours: str = "adjacent"
     split_axes: str = "primary"
+    split_positions: int = 4
+    merge_rule: str = "either"
+    merge_error_growth: float = 2.0
+    merge_error_basis: str = "min"
+    search_points: int = 150
 
 
 @dataclass(frozen=True)
@@ -97,19 +108,34 @@ class _Segmenter:
         self.nodes: list[_Node] = []
         self._pair_fits: dict[tuple[int, int], FitResult] = {}
 
-    def fit(self, members: np.ndarray) -> FitResult:
-        if len(members) > self.params.fit_points:
-            members = np.sort(self.rng.choice(members, self.params.fit_points, replace=False))
+    def fit(self, members: np.ndarray, n_points: int | None = None) -> FitResult:
+        n_points = n_points or self.params.fit_points
+        if len(members) > n_points:
+            members = np.sort(self.rng.choice(members, n_points, replace=False))
         return fit_superquadric(self.points[members], retry_poor=False)
 
     def relative_error(self, fit: FitResult) -> float:
         return fit.error / self.diag if fit.converged else np.inf
 
     # ---- split --------------------------------------------------------------------------------
-    def _halves(self, members: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        pts = self.points[members]
-        side = (pts - pts.mean(axis=0)) @ axis > 0
-        return members[~side], members[side]
+    def _cuts(self, members: np.ndarray, axis: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Candidate (lower, upper) halves of a set cut by planes orthogonal to axis.
+
+        The study's cut goes through the centroid; with split_positions > 1 the plane is also tried
+        where the cross-section changes most along the axis.
+        """
+        centred = self.points[members] - self.points[members].mean(axis=0)
+        t = centred @ axis
+        offsets = [0.0]
+        if self.params.split_positions > 1:
+            offsets += _profile_breaks(t, centred - t[:, None] * axis, self.params.split_positions - 1)
+        cuts = []
+        for offset in offsets:
+            side = t > offset
+            lo, hi = members[~side], members[side]
+            if min(len(lo), len(hi)) >= self.params.min_points:
+                cuts.append((lo, hi))
+        return cuts
 
     def split(self, members: np.ndarray, depth: int, leaves: list[np.ndarray]) -> None:
         p = self.params
@@ -121,22 +147,17 @@ class _Segmenter:
         centred = pts - pts.mean(axis=0)
         _, evecs = np.linalg.eigh(centred.T @ centred)
         axes = [evecs[:, 2]] if p.split_axes == "primary" else [evecs[:, 2], evecs[:, 1], evecs[:, 0]]
-        best: tuple[float, np.ndarray, np.ndarray] | None = None
-        for axis in axes:
-            lo, hi = self._halves(members, axis)
-            if min(len(lo), len(hi)) < p.min_points:
-                continue
-            if len(axes) == 1:
-                best = (0.0, lo, hi)
-                break
-            score = sum(self.fit(h).error * len(h) for h in (lo, hi))
-            if best is None or score < best[0]:
-                best = (score, lo, hi)
-        if best is None:
+        cuts = [cut for axis in axes for cut in self._cuts(members, axis)]
+        if not cuts:
             leaves.append(members)
             return
+        best = cuts[0]
+        if len(cuts) > 1:
+            # Keep the cut whose two halves are best explained by one superquadric each.
+            scores = [sum(self.fit(h, self.params.search_points).error * len(h) for h in cut) for cut in cuts]
+            best = cuts[int(np.argmin(scores))]
+        self.split(best[0], depth + 1, leaves)
         self.split(best[1], depth + 1, leaves)
-        self.split(best[2], depth + 1, leaves)
 
     # ---- merge --------------------------------------------------------------------------------
     def pair_fit(self, a: int, b: int) -> FitResult:
@@ -170,7 +191,14 @@ class _Segmenter:
                     fb.superquadric.volume if fb.converged else np.inf
                 )
                 assert fit.superquadric is not None
-                if fit.superquadric.volume <= p.merge_ratio * apart:
+                na, nb = len(self.nodes[a].members), len(self.nodes[b].members)
+                if p.merge_error_basis == "min":
+                    basis = min(fa.error, fb.error)
+                else:
+                    basis = (fa.error * na + fb.error * nb) / (na + nb)
+                by_volume = fit.superquadric.volume <= p.merge_ratio * apart
+                by_error = fit.error <= max(p.merge_error_growth * basis, p.split_error * self.diag)
+                if (by_volume and p.merge_rule != "error") or (by_error and p.merge_rule != "volume"):
                     node = _Node(np.concatenate((self.nodes[a].members, self.nodes[b].members)), fit, (a, b))
                     node.neighbours = (self.nodes[a].neighbours | self.nodes[b].neighbours) - {a, b}
                     new = len(self.nodes)
@@ -197,6 +225,29 @@ class _Segmenter:
             else:
                 stack.extend((c, level + 1) for c in children)
         return sorted(frontier)
+
+
+def _profile_breaks(t: np.ndarray, radial: np.ndarray, count: int, bins: int = 24) -> list[float]:
+    """Up to `count` positions along t where the set's cross-section changes most.
+
+    The set is binned along t; in each bin the surface density (points per unit length) and the
+    distance of the points from the axis are taken, and a part boundary is where either jumps between
+    neighbouring bins (a neck, a shoulder, a handle leaving a body).
+    t : (n,) float positions along the axis; radial : (n, 3) float offsets orthogonal to it
+    """
+    lo, hi = float(t.min()), float(t.max())
+    if hi - lo <= 0:
+        return []
+    edges = np.linspace(lo, hi, bins + 1)
+    which = np.clip(np.searchsorted(edges, t, side="right") - 1, 0, bins - 1)
+    counts = np.bincount(which, minlength=bins).astype(np.float64)
+    radius = np.bincount(which, weights=np.linalg.norm(radial, axis=1), minlength=bins) / np.maximum(counts, 1)
+    signal = np.column_stack((np.log(counts + 1.0), np.log(radius + 1e-3 * radius.max() + 1e-12)))
+    jump = np.abs(np.diff(signal, axis=0)).max(axis=1)  # (bins - 1,) at the inner edges
+    jump[: bins // 10] = 0.0
+    jump[bins - 1 - bins // 10:] = 0.0
+    order = np.argsort(-jump, kind="stable")[:count]
+    return [float(edges[i + 1]) for i in order if jump[i] > 0.1]
 
 
 def _adjacency(points: np.ndarray, labels: np.ndarray) -> set[tuple[int, int]]:
@@ -243,9 +294,15 @@ def segment_mesh(
     # Each face takes the label of the sample point nearest its centroid.
     _, nearest = cKDTree(points).query(np.asarray(mesh.triangles_center))
     face_labels = point_labels[nearest]
+    # A part that no face centroid is nearest to has no faces to carry grasps: drop it, renumber.
+    kept = [i for i in range(len(fits)) if np.any(face_labels == i)]
+    renumber = np.full(len(fits), -1, dtype=np.int64)
+    renumber[kept] = np.arange(len(kept))
+    face_labels = renumber[face_labels]
     parts = []
-    for index, fit in enumerate(fits):
-        members = np.flatnonzero(point_labels == index)
+    for index, old in enumerate(kept):
+        fit = fits[old]
+        members = np.flatnonzero(point_labels == old)
         sq = fit.superquadric if fit.superquadric is not None else _box_superquadric(points[members])
         parts.append(Part(index, sq, np.flatnonzero(face_labels == index), points[members], fit.error))
     return Segmentation(tuple(parts), face_labels, n_leaves, merges)
