@@ -12,17 +12,23 @@ import time
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import PurePath
+from typing import TYPE_CHECKING
 
 import numpy as np
 import trimesh
 from sqlalchemy.exc import IntegrityError
 
 from gtp.meshio import LoadedMesh, MeshError, UnsupportedFormat, load_mesh, normalise_format
-from service.errors import InvalidMesh, NotFound, PayloadTooLarge, UnsupportedMediaType
+from service.errors import InvalidInput, InvalidMesh, NotFound, PayloadTooLarge, UnsupportedMediaType
 from service.ranking import PartIndex
 from service.settings import Settings
 from service.store import Database, repositories
 from service.store.models import ObjectRow, PartRow
+
+if TYPE_CHECKING:
+    from gtp.grasps import Grasps, PlanResult
+    from gtp.segmentation import Segmentation
+    from gtp.superquadric import Superquadric
 
 log = logging.getLogger("gtp.service")
 
@@ -76,14 +82,14 @@ def read_mesh(service: Service, data: bytes, file_format: str) -> LoadedMesh:
 
 
 # ---- segmentation and direct planning -----------------------------------------------------------
-def segment(service: Service, mesh: trimesh.Trimesh):  # -> gtp.segmentation.Segmentation
+def segment(service: Service, mesh: trimesh.Trimesh) -> Segmentation:
     """The mesh's parts, seeded by the service's seed."""
     from gtp.segmentation import segment_mesh
 
     return segment_mesh(mesh, seed=service.settings.seed)
 
 
-def plan(service: Service, mesh: trimesh.Trimesh, n: int, *, gripper_width: float, mu: float):
+def plan(service: Service, mesh: trimesh.Trimesh, n: int, *, gripper_width: float, mu: float) -> PlanResult:
     """PlanResult of direct planning of n grasps on the whole mesh."""
     from gtp.grasps import plan_grasps
 
@@ -234,9 +240,9 @@ class TransferOutcome:
     attempted       : stored grasps carried over; valid: those that came out valid
     """
 
-    segmentation: object
+    segmentation: Segmentation
     matches: list[list[Match]]
-    grasps: object
+    grasps: Grasps
     query_part: np.ndarray
     transferred: np.ndarray
     source_part_id: np.ndarray
@@ -248,8 +254,8 @@ class TransferOutcome:
 
 @dataclass(frozen=True)
 class _StoredPart:
-    superquadric: object
-    grasps: object
+    superquadric: Superquadric
+    grasps: Grasps
     grasp_ids: np.ndarray
     object_id: int
     object_name: str
@@ -272,13 +278,14 @@ def transfer_mesh(
     A query part that matches nothing stored, or whose carried-over grasps all came out invalid, gets
     grasps planned directly on it (not counted in attempted / valid).
     """
-    from gtp.transfer import transfer_grasps
-
-    from gtp.grasps import Grasps, assign_grasps, plan_grasps
+    from gtp.grasps import Grasps, assign_grasps, plan_grasps  # noqa: F811 (the runtime class)
     from gtp.rays import RayCaster
     from gtp.segmentation import segment_mesh
     from gtp.similarity import occupancy_bits, rank_parts
+    from gtp.transfer import METHODS, transfer_grasps
 
+    if method not in METHODS:
+        raise InvalidInput(f"method {method!r} is not known; use one of {', '.join(METHODS)}")
     seed = service.settings.seed if seed is None else seed
     start = time.perf_counter()
     segmentation = segment_mesh(mesh, seed=seed)
@@ -309,7 +316,8 @@ def transfer_mesh(
         matches.append([Match(i, stored[i].object_id, stored[i].object_name, d) for i, d in r if i in stored])
     matched = time.perf_counter()
 
-    found: list = []
+    caster = RayCaster(mesh)  # one BVH of the query, shared by every transfer and plan below
+    found: list[Grasps] = []
     query_part: list[np.ndarray] = []
     source_part: list[np.ndarray] = []
     source_grasp: list[np.ndarray] = []
@@ -321,7 +329,7 @@ def transfer_mesh(
             source = stored[match.part_id]
             if len(source.grasps) == 0:
                 continue
-            result = transfer_grasps(
+            carried = transfer_grasps(
                 source.superquadric,
                 source.grasps,
                 part.superquadric,
@@ -330,29 +338,29 @@ def transfer_mesh(
                 gripper_width=gripper_width,
                 mu=mu,
                 method=method,
+                caster=caster,
             )
-            attempted += int(result.attempted)
-            valid += int(result.valid)
-            if len(result.grasps):
-                k = len(result.grasps)
-                found.append(result.grasps)
+            attempted += int(carried.attempted)
+            valid += int(carried.valid)
+            if len(carried.grasps):
+                k = len(carried.grasps)
+                found.append(carried.grasps)
                 query_part.append(np.full(k, part.index, dtype=np.int64))
                 source_part.append(np.full(k, match.part_id, dtype=np.int64))
-                source_grasp.append(source.grasp_ids[np.asarray(result.source_index, dtype=np.int64)])
+                source_grasp.append(source.grasp_ids[np.asarray(carried.source_index, dtype=np.int64)])
     transferred_parts = {int(q[0]) for q in query_part}
     n_transferred = sum(len(g) for g in found)
     transfered_at = time.perf_counter()
 
     needy = [p for p in segmentation.parts if p.n_faces > 0 and p.index not in transferred_parts]
     if needy:
-        caster = RayCaster(mesh)
         rng = np.random.default_rng(seed)
         for part in needy:
             n = min(max_grasps, PLANNED_PER_PART)
-            result = plan_grasps(
+            planned = plan_grasps(
                 mesh, n, gripper_width=gripper_width, mu=mu, rng=rng, caster=caster, faces=part.face_indices
             )
-            mine = result.grasps.take(assign_grasps(result.grasps, segmentation.face_labels) == part.index)
+            mine = planned.grasps.take(assign_grasps(planned.grasps, segmentation.face_labels) == part.index)
             if len(mine):
                 found.append(mine)
                 query_part.append(np.full(len(mine), part.index, dtype=np.int64))
@@ -416,7 +424,9 @@ def load_demo(service: Service) -> list[StoredObject]:
 
 def _export_ply(mesh: trimesh.Trimesh) -> bytes:
     data = mesh.export(file_type="ply", encoding="binary")
-    return data if isinstance(data, bytes) else data.encode()
+    if not isinstance(data, bytes):
+        raise TypeError(f"PLY export gave {type(data).__name__}, expected bytes")
+    return data
 
 
 def sha256_of(data: bytes) -> str:

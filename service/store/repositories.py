@@ -168,7 +168,9 @@ def load_occupancy(session: Session, n_bytes: int) -> OccupancyTable:
 # ---- rows to values -----------------------------------------------------------------------------
 def superquadric_of(row: PartRow) -> Superquadric:
     rotation = np.asarray(row.rotation, dtype=np.float64).reshape(3, 3)
-    return Superquadric([row.e1, row.e2], [row.a1, row.a2, row.a3], rotation, row.translation)
+    shape = np.array([row.e1, row.e2], dtype=np.float64)
+    scale = np.array([row.a1, row.a2, row.a3], dtype=np.float64)
+    return Superquadric(shape, scale, rotation, np.asarray(row.translation, dtype=np.float64))
 
 
 def grasps_of(row: PartRow) -> tuple[Grasps, np.ndarray]:

@@ -153,3 +153,7 @@ def test_without_a_key_writes_are_open(client, capsule_stl) -> None:
         "/parts", files={"mesh": ("m.stl", capsule_stl)}, data={"name": "x", "grasps_per_part": 2}
     )
     assert response.status_code == 201
+
+
+def test_unknown_transfer_method_is_422(client, capsule_stl) -> None:
+    assert_problem(upload(client, "/transfer", "m.stl", capsule_stl, method="telepathy"), 422, "paper")
