@@ -54,7 +54,9 @@ def _revolve(profile: list[tuple[float, float]], labels: list[int]) -> tuple[tri
     rz = np.column_stack((np.hypot(centres[:, 0], centres[:, 1]), centres[:, 2]))
     a, b = line[:-1], line[1:]
     ab = b - a
-    t = np.clip(np.einsum("fsd,sd->fs", rz[:, None, :] - a[None], ab) / np.maximum((ab**2).sum(1), 1e-18), 0, 1)
+    t = np.clip(
+        np.einsum("fsd,sd->fs", rz[:, None, :] - a[None], ab) / np.maximum((ab**2).sum(1), 1e-18), 0, 1
+    )
     nearest = a[None] + t[..., None] * ab[None]
     segment = np.argmin(np.linalg.norm(rz[:, None, :] - nearest, axis=2), axis=1)
     return mesh, np.asarray(labels)[segment]
@@ -90,8 +92,18 @@ def lightbulb() -> CatalogObject:
 
 
 def screwdriver() -> CatalogObject:
-    profile = [(0.0, 0.0), (0.012, 0.0), (0.014, 0.004), (0.014, 0.096), (0.011, 0.100),
-               (0.006, 0.100), (0.006, 0.120), (0.003, 0.120), (0.003, 0.215), (0.0, 0.215)]
+    profile = [
+        (0.0, 0.0),
+        (0.012, 0.0),
+        (0.014, 0.004),
+        (0.014, 0.096),
+        (0.011, 0.100),
+        (0.006, 0.100),
+        (0.006, 0.120),
+        (0.003, 0.120),
+        (0.003, 0.215),
+        (0.0, 0.215),
+    ]
     labels = [0, 0, 0, 0, 0, 1, 1, 2, 2]
     mesh, face_labels = _revolve(profile, labels)
     return CatalogObject("screwdriver", "screwdriver", mesh, face_labels, ("handle", "ferrule", "shank"))
@@ -112,22 +124,41 @@ def bottle() -> CatalogObject:
 def mug() -> CatalogObject:
     outer, wall, height, floor = 0.040, 0.005, 0.095, 0.006
     body = trimesh.creation.revolve(
-        np.array([[0.0, 0.0], [outer, 0.0], [outer, height], [outer - wall, height],
-                  [outer - wall, floor], [0.0, floor]]), sections=_SECTIONS
+        np.array(
+            [
+                [0.0, 0.0],
+                [outer, 0.0],
+                [outer, height],
+                [outer - wall, height],
+                [outer - wall, floor],
+                [0.0, floor],
+            ]
+        ),
+        sections=_SECTIONS,
     )
-    handle = trimesh.creation.torus(major_radius=0.027, minor_radius=0.0065, major_sections=48, minor_sections=16)
+    handle = trimesh.creation.torus(
+        major_radius=0.027, minor_radius=0.0065, major_sections=48, minor_sections=16
+    )
     handle.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0]))
     handle.apply_translation([outer + 0.006, 0.0, height / 2])
     # Keep only the half of the torus outside the body, so the handle does not poke into the cup.
-    handle = trimesh.boolean.difference([handle, trimesh.creation.cylinder(radius=outer - wall / 2, height=height,
-                                         sections=_SECTIONS).apply_translation([0, 0, height / 2])],
-                                        engine="manifold")
+    handle = trimesh.boolean.difference(
+        [
+            handle,
+            trimesh.creation.cylinder(
+                radius=outer - wall / 2, height=height, sections=_SECTIONS
+            ).apply_translation([0, 0, height / 2]),
+        ],
+        engine="manifold",
+    )
     mesh, face_labels = _union([body, handle])
     return CatalogObject("mug", "mug", mesh, face_labels, ("body", "handle"))
 
 
 def ring_torus() -> CatalogObject:
-    mesh = trimesh.creation.torus(major_radius=0.034, minor_radius=0.008, major_sections=64, minor_sections=24)
+    mesh = trimesh.creation.torus(
+        major_radius=0.034, minor_radius=0.008, major_sections=64, minor_sections=24
+    )
     trimesh.repair.fix_normals(mesh)
     return CatalogObject("ring torus", "ring", mesh, np.zeros(len(mesh.faces), dtype=np.int64), ("ring",))
 
@@ -148,7 +179,13 @@ def door_handle_extender() -> CatalogObject:
 
 
 BUILDERS: tuple[Callable[[], CatalogObject], ...] = (
-    bottle, door_handle_extender, lightbulb, mug, ring_torus, ring_band, screwdriver,
+    bottle,
+    door_handle_extender,
+    lightbulb,
+    mug,
+    ring_torus,
+    ring_band,
+    screwdriver,
 )
 
 

@@ -36,6 +36,11 @@ class FitResult:
     converged: bool
     n_points: int
 
+    @property
+    def volume(self) -> float:
+        """The fitted solid's volume; infinite for a failed fit, so it never wins a comparison."""
+        return self.superquadric.volume if self.converged and self.superquadric is not None else float("inf")
+
     @classmethod
     def failed(cls, n_points: int) -> FitResult:
         return cls(None, float("inf"), float("inf"), False, n_points)
@@ -168,8 +173,16 @@ def _solve(points: np.ndarray, base: np.ndarray, solver: str) -> tuple[np.ndarra
         x, ok = _projected_levenberg_marquardt(objective, x0, lower, upper)
     elif solver == "least_squares":
         result = least_squares(
-            objective.residuals, x0, jac=objective.jacobian, bounds=(lower, upper), method="trf",
-            x_scale="jac", max_nfev=200, ftol=1e-8, xtol=1e-8, gtol=1e-8,
+            objective.residuals,
+            x0,
+            jac=objective.jacobian,
+            bounds=(lower, upper),
+            method="trf",
+            x_scale="jac",
+            max_nfev=200,
+            ftol=1e-8,
+            xtol=1e-8,
+            gtol=1e-8,
         )
         x, ok = result.x, bool(result.status > 0)
     elif solver == "lbfgsb":
@@ -178,11 +191,15 @@ def _solve(points: np.ndarray, base: np.ndarray, solver: str) -> tuple[np.ndarra
             r = objective.residuals(x)
             return float(r @ r), 2.0 * objective.jacobian(x).T @ r
 
-        finite_upper = np.where(np.isinf(upper), None, upper)
-        finite_lower = np.where(np.isinf(lower), None, lower)
+        finite_lower = [None if np.isinf(v) else float(v) for v in lower]
+        finite_upper = [None if np.isinf(v) else float(v) for v in upper]
         result = minimize(
-            value_and_grad, x0, jac=True, method="L-BFGS-B",
-            bounds=list(zip(finite_lower, finite_upper, strict=True)), options={"maxiter": 500},
+            value_and_grad,
+            x0,
+            jac=True,
+            method="L-BFGS-B",
+            bounds=list(zip(finite_lower, finite_upper, strict=True)),
+            options={"maxiter": 500},
         )
         x, ok = result.x, bool(result.success)
     else:

@@ -88,8 +88,14 @@ def grasp_quality(contacts: np.ndarray, normals: np.ndarray, mu: float) -> np.nd
 
 
 def close_jaws(
-    caster: RayCaster, c1: np.ndarray, f1: np.ndarray, c2: np.ndarray, f2: np.ndarray,
-    *, gripper_width: float, mu: float,
+    caster: RayCaster,
+    c1: np.ndarray,
+    f1: np.ndarray,
+    c2: np.ndarray,
+    f2: np.ndarray,
+    *,
+    gripper_width: float,
+    mu: float,
 ) -> tuple[np.ndarray, Grasps]:
     """(k,) bool valid mask and the Grasps for k candidate contact pairs on the surface.
 
@@ -128,7 +134,12 @@ def _directions_in_cone(axes: np.ndarray, half_angle: float, rng: np.random.Gene
 
 
 def sample_grasp_candidates(
-    caster: RayCaster, m: int, *, gripper_width: float, mu: float, rng: np.random.Generator,
+    caster: RayCaster,
+    m: int,
+    *,
+    gripper_width: float,
+    mu: float,
+    rng: np.random.Generator,
     faces: np.ndarray | None = None,
 ) -> tuple[np.ndarray, Grasps]:
     """(m,) bool valid mask and m candidate Grasps drawn by rejection sampling.
@@ -150,8 +161,14 @@ def sample_grasp_candidates(
 
 
 def plan_grasps(
-    mesh: trimesh.Trimesh, n: int, *, gripper_width: float = DEFAULT_GRIPPER_WIDTH, mu: float = DEFAULT_MU,
-    rng: np.random.Generator, caster: RayCaster | None = None, faces: np.ndarray | None = None,
+    mesh: trimesh.Trimesh,
+    n: int,
+    *,
+    gripper_width: float = DEFAULT_GRIPPER_WIDTH,
+    mu: float = DEFAULT_MU,
+    rng: np.random.Generator,
+    caster: RayCaster | None = None,
+    faces: np.ndarray | None = None,
     max_rounds: int = 6,
 ) -> PlanResult:
     """PlanResult with up to n valid grasps on the mesh, best quality first.
@@ -189,9 +206,15 @@ def assign_grasps(grasps: Grasps, face_labels: np.ndarray) -> np.ndarray:
 
 
 def plan_part_grasps(
-    mesh: trimesh.Trimesh, face_labels: np.ndarray, per_part: int, *,
-    gripper_width: float = DEFAULT_GRIPPER_WIDTH, mu: float = DEFAULT_MU, rng: np.random.Generator,
-    caster: RayCaster | None = None, max_rounds: int = 8,
+    mesh: trimesh.Trimesh,
+    face_labels: np.ndarray,
+    per_part: int,
+    *,
+    gripper_width: float = DEFAULT_GRIPPER_WIDTH,
+    mu: float = DEFAULT_MU,
+    rng: np.random.Generator,
+    caster: RayCaster | None = None,
+    max_rounds: int = 8,
 ) -> list[Grasps]:
     """Grasps per part (list index = part index), at most per_part each, best quality first.
 
@@ -219,5 +242,7 @@ def plan_part_grasps(
             mine = candidates.take(owner == part)
             found[part].append(mine)
             counts[part] += len(mine)
-    return [Grasps.concatenate(g).best_first().take(np.arange(min(per_part, int(c))))
-            for g, c in zip(found, counts, strict=True)]
+    return [
+        Grasps.concatenate(g).best_first().take(np.arange(min(per_part, int(c))))
+        for g, c in zip(found, counts, strict=True)
+    ]

@@ -31,8 +31,10 @@ class RayCaster:
         self._intersector = RayMeshIntersector(mesh)
         self.face_normals = np.asarray(mesh.face_normals, dtype=np.float64)
 
-    def first_hits(self, origins: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Nearest hit of each ray: (m,) bool hit, (m, 3) float locations (NaN where none), (m,) int face (-1).
+    def first_hits(
+        self, origins: np.ndarray, directions: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Nearest hit of each ray: (m,) bool hit, (m, 3) float locations (NaN if none), (m,) int face (-1).
 
         origins    : (m, 3) float
         directions : (m, 3) float, unit

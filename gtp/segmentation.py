@@ -140,7 +140,11 @@ class _Segmenter:
     def split(self, members: np.ndarray, depth: int, leaves: list[np.ndarray]) -> None:
         p = self.params
         fit = self.fit(members)
-        if depth >= p.max_depth or self.relative_error(fit) < p.split_error or len(members) < 2 * p.min_points:
+        if (
+            depth >= p.max_depth
+            or self.relative_error(fit) < p.split_error
+            or len(members) < 2 * p.min_points
+        ):
             leaves.append(members)
             return
         pts = self.points[members]
@@ -187,16 +191,13 @@ class _Segmenter:
             merged = False
             for _, a, b, fit in candidates:
                 fa, fb = self.nodes[a].fit, self.nodes[b].fit
-                apart = (fa.superquadric.volume if fa.converged else np.inf) + (
-                    fb.superquadric.volume if fb.converged else np.inf
-                )
-                assert fit.superquadric is not None
+                apart = fa.volume + fb.volume
                 na, nb = len(self.nodes[a].members), len(self.nodes[b].members)
                 if p.merge_error_basis == "min":
                     basis = min(fa.error, fb.error)
                 else:
                     basis = (fa.error * na + fb.error * nb) / (na + nb)
-                by_volume = fit.superquadric.volume <= p.merge_ratio * apart
+                by_volume = fit.volume <= p.merge_ratio * apart
                 by_error = fit.error <= max(p.merge_error_growth * basis, p.split_error * self.diag)
                 if (by_volume and p.merge_rule != "error") or (by_error and p.merge_rule != "volume"):
                     node = _Node(np.concatenate((self.nodes[a].members, self.nodes[b].members)), fit, (a, b))
@@ -241,11 +242,13 @@ def _profile_breaks(t: np.ndarray, radial: np.ndarray, count: int, bins: int = 2
     edges = np.linspace(lo, hi, bins + 1)
     which = np.clip(np.searchsorted(edges, t, side="right") - 1, 0, bins - 1)
     counts = np.bincount(which, minlength=bins).astype(np.float64)
-    radius = np.bincount(which, weights=np.linalg.norm(radial, axis=1), minlength=bins) / np.maximum(counts, 1)
+    radius = np.bincount(which, weights=np.linalg.norm(radial, axis=1), minlength=bins) / np.maximum(
+        counts, 1
+    )
     signal = np.column_stack((np.log(counts + 1.0), np.log(radius + 1e-3 * radius.max() + 1e-12)))
     jump = np.abs(np.diff(signal, axis=0)).max(axis=1)  # (bins - 1,) at the inner edges
     jump[: bins // 10] = 0.0
-    jump[bins - 1 - bins // 10:] = 0.0
+    jump[bins - 1 - bins // 10 :] = 0.0
     order = np.argsort(-jump, kind="stable")[:count]
     return [float(edges[i + 1]) for i in order if jump[i] > 0.1]
 
@@ -311,7 +314,7 @@ def segment_mesh(
 def _box_superquadric(points: np.ndarray) -> Superquadric:
     """An ellipsoid over the points' bounding box: the stand-in for a part whose fit failed."""
     lo, hi = points.min(axis=0), points.max(axis=0)
-    return Superquadric([1.0, 1.0], np.maximum((hi - lo) / 2, 1e-9), np.eye(3), (hi + lo) / 2)
+    return Superquadric(np.ones(2), np.maximum((hi - lo) / 2, 1e-9), np.eye(3), (hi + lo) / 2)
 
 
 def score_segmentation(

@@ -6,8 +6,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.special import beta as beta_fn
 from scipy.spatial.transform import Rotation
+from scipy.special import beta as beta_fn
 
 from gtp import tol
 
@@ -117,38 +117,42 @@ class Superquadric:
         Draws a dense parametric set, weights each point by the local area element estimated from a
         triangulation, and resamples n of them by area: uniform to the resolution of the grid.
         """
-        mesh_vertices, faces = self._triangulate_local(48)
-        tri = mesh_vertices[faces]  # (f, 3, 3)
-        areas = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
-        probs = areas / areas.sum()
-        chosen = rng.choice(len(faces), size=n, p=probs)
+        params, faces = self._parameter_grid(48)
+        corners = self.surface_points_local(params[:, 0], params[:, 1])[faces]  # (f, 3, 3)
+        areas = 0.5 * np.linalg.norm(
+            np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1
+        )
+        chosen = rng.choice(len(faces), size=n, p=areas / areas.sum())
         bary = rng.random((n, 2))
         flip = bary.sum(axis=1) > 1
         bary[flip] = 1 - bary[flip]
-        t = tri[chosen]
-        local = t[:, 0] + bary[:, :1] * (t[:, 1] - t[:, 0]) + bary[:, 1:] * (t[:, 2] - t[:, 0])
+        # Interpolate the surface parameters, not the positions, so every point is exactly on the surface.
+        t = params[faces[chosen]]  # (n, 3, 2)
+        eta_omega = t[:, 0] + bary[:, :1] * (t[:, 1] - t[:, 0]) + bary[:, 1:] * (t[:, 2] - t[:, 0])
+        local = self.surface_points_local(eta_omega[:, 0], eta_omega[:, 1])
         return local @ self.rotation.T + self.translation
 
-    def _triangulate_local(self, resolution: int) -> tuple[np.ndarray, np.ndarray]:
-        # Parameter grid denser near the poles and seams, where small exponents squeeze the surface.
-        u = np.linspace(-1.0, 1.0, resolution + 1)
-        eta = np.pi / 2 * np.sign(u) * np.abs(u) ** 1.0
+    @staticmethod
+    def _parameter_grid(resolution: int) -> tuple[np.ndarray, np.ndarray]:
+        """(v, 2) float (eta, omega) grid and (f, 3) int triangles over it."""
+        eta = np.linspace(-np.pi / 2, np.pi / 2, resolution + 1)
         omega = np.linspace(-np.pi, np.pi, 2 * resolution + 1)
         ee, oo = np.meshgrid(eta, omega, indexing="ij")
-        vertices = self.surface_points_local(ee.ravel(), oo.ravel())
         rows, cols = ee.shape
         idx = np.arange(rows * cols).reshape(rows, cols)
         a, b = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel()
         c, d = idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
         faces = np.concatenate([np.column_stack((a, b, c)), np.column_stack((a, c, d))])
-        return vertices, faces
+        return np.column_stack((ee.ravel(), oo.ravel())), faces
 
     def to_mesh(self, resolution: int = 32):  # -> trimesh.Trimesh
-        """A triangle mesh of the surface in the world frame, for viewing."""
+        """A closed triangle mesh of the surface in the world frame, for viewing."""
         import trimesh
 
-        vertices, faces = self._triangulate_local(resolution)
-        mesh = trimesh.Trimesh(vertices @ self.rotation.T + self.translation, faces, process=True)
+        params, faces = self._parameter_grid(resolution)
+        vertices = self.surface_points_local(params[:, 0], params[:, 1]) @ self.rotation.T + self.translation
+        mesh = trimesh.Trimesh(vertices, faces, process=True)  # merges the poles and the seam
+        mesh.update_faces(mesh.nondegenerate_faces())
         mesh.remove_unreferenced_vertices()
         trimesh.repair.fix_normals(mesh)
         return mesh

@@ -1,0 +1,51 @@
+"""Shared fixtures for the geometry tests: generated objects and the optional real meshes."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+from scipy.spatial.transform import Rotation
+
+from gtp.catalog import demo_catalog
+from gtp.superquadric import Superquadric
+
+MESHES = Path(__file__).resolve().parents[2].parent / "shared" / "meshes"
+
+
+@pytest.fixture(scope="session")
+def catalog():
+    return {obj.name: obj for obj in demo_catalog()}
+
+
+@pytest.fixture(scope="session")
+def real_mesh():
+    def load(name: str) -> trimesh.Trimesh:
+        path = MESHES / f"{name}.ply"
+        if not path.exists():
+            pytest.skip(f"real meshes not found at {MESHES}; these tests need ../shared/meshes")
+        return trimesh.load(path, force="mesh")
+
+    return load
+
+
+def random_superquadric(rng: np.random.Generator) -> Superquadric:
+    """A superquadric with exponents in the fitting bounds, 2-10 cm scales, in a random pose."""
+    return Superquadric(
+        rng.uniform(0.15, 1.0, 2),
+        rng.uniform(0.02, 0.10, 3),
+        Rotation.random(random_state=int(rng.integers(2**31))).as_matrix(),
+        rng.uniform(-0.5, 0.5, 3),
+    )
+
+
+def volume_iou(a: Superquadric, b: Superquadric, rng: np.random.Generator, n: int = 200_000) -> float:
+    """Monte-Carlo volume IoU of two solids, over a box enclosing both."""
+    reach = max(a.scale.max(), b.scale.max()) * 1.8
+    lo = np.minimum(a.translation, b.translation) - reach
+    hi = np.maximum(a.translation, b.translation) + reach
+    points = rng.uniform(lo, hi, size=(n, 3))
+    ia, ib = a.contains(points), b.contains(points)
+    return float((ia & ib).sum() / max((ia | ib).sum(), 1))

@@ -1,0 +1,85 @@
+import numpy as np
+import pytest
+import trimesh
+from scipy.spatial.transform import Rotation
+
+from gtp.segmentation import SegmentParams, score_segmentation, segment_mesh
+
+COMPOSITES = ["lightbulb", "screwdriver", "bottle", "mug"]
+
+
+@pytest.fixture(scope="module")
+def composite_scores(catalog):
+    scores = {}
+    for name in COMPOSITES:
+        obj = catalog[name]
+        seg = segment_mesh(obj.mesh, seed=0)
+        scores[name] = score_segmentation(seg.face_labels, obj.face_labels)[0]
+    return scores
+
+
+def test_composites_are_cut_into_their_parts(composite_scores):
+    # Issue 2: mean per-part IoU over the composite test objects of at least 0.7.
+    assert np.mean(list(composite_scores.values())) >= 0.7, composite_scores
+    assert composite_scores["lightbulb"] >= 0.8, "bulb and base"
+    assert composite_scores["screwdriver"] >= 0.8, "handle, ferrule and shank"
+
+
+def test_labels_cover_every_face_and_parts_partition_them(catalog):
+    obj = catalog["mug"]
+    seg = segment_mesh(obj.mesh, seed=0)
+    f = len(obj.mesh.faces)
+    assert seg.face_labels.shape == (f,)
+    assert set(np.unique(seg.face_labels)) == set(range(len(seg.parts)))
+    counted = np.concatenate([p.face_indices for p in seg.parts])
+    assert np.array_equal(np.sort(counted), np.arange(f))
+    for index, part in enumerate(seg.parts):
+        assert part.index == index and part.n_faces > 0
+        assert part.superquadric.volume > 0
+
+
+def test_same_mesh_and_seed_give_the_same_parts(catalog):
+    mesh = catalog["screwdriver"].mesh
+    a, b = segment_mesh(mesh, seed=3), segment_mesh(mesh, seed=3)
+    assert np.array_equal(a.face_labels, b.face_labels)
+    assert all(pa.superquadric == pb.superquadric for pa, pb in zip(a.parts, b.parts, strict=True))
+
+
+def test_moving_the_object_moves_its_parts(catalog):
+    obj = catalog["lightbulb"]
+    motion = np.eye(4)
+    motion[:3, :3] = Rotation.from_euler("xyz", [0.4, -1.1, 2.0]).as_matrix()
+    motion[:3, 3] = [0.3, -0.2, 1.0]
+    moved = obj.mesh.copy()
+    moved.apply_transform(motion)
+    seg = segment_mesh(moved, seed=0)
+    assert score_segmentation(seg.face_labels, obj.face_labels)[0] >= 0.8
+
+
+def test_the_studys_settings_still_run(catalog):
+    study = SegmentParams(split_positions=1, merge_rule="volume", neighbours="all")
+    seg = segment_mesh(catalog["bottle"].mesh, seed=0, params=study)
+    assert len(seg.parts) >= 1 and seg.face_labels.shape == (len(catalog["bottle"].mesh.faces),)
+
+
+def test_score_matches_parts_one_to_one():
+    truth = np.array([0, 0, 0, 1, 1, 1])
+    assert score_segmentation(np.array([5, 5, 5, 2, 2, 2]), truth)[0] == 1.0
+    # One predicted part covering everything matches one true part: IoU 0.5 and 0 for the other.
+    mean, per = score_segmentation(np.zeros(6, dtype=int), truth)
+    assert mean == 0.25 and sorted(per) == [0.0, 0.5]
+
+
+def test_a_real_screwdriver_splits_into_handle_and_shaft(real_mesh):
+    from .conftest import MESHES
+
+    mesh = real_mesh("wt_nut_screwdriver")
+    truth = np.load(MESHES / "parts" / "wt_nut_screwdriver.face_labels.npy")
+    seg = segment_mesh(mesh, seed=0)
+    assert score_segmentation(seg.face_labels, truth)[0] >= 0.8
+
+
+def test_a_mesh_in_several_pieces_is_segmented(real_mesh):
+    mesh: trimesh.Trimesh = real_mesh("gz_door_handle")  # 650 faces in 4 pieces, not watertight
+    seg = segment_mesh(mesh, seed=0)
+    assert len(seg.parts) >= 1 and len(seg.face_labels) == len(mesh.faces)
