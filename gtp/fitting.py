@@ -148,6 +148,10 @@ def _principal_frames(centred: np.ndarray) -> tuple[list[np.ndarray], bool]:
     """Candidate initial rotations (z first as the study chooses) and whether the choice was ambiguous."""
     cov = centred.T @ centred / len(centred)
     evals, evecs = np.linalg.eigh(cov)  # ascending: l1 < l2 < l3
+    # Orient each axis by the sign of the third moment along it, so that moving the points rigidly
+    # moves the initial frame with them (eigenvector signs are otherwise arbitrary).
+    skew = np.einsum("ni,ni->i", (centred @ evecs) ** 2, centred @ evecs)
+    evecs = evecs * np.where(skew < 0, -1.0, 1.0)
     gap_low, gap_high = evals[1] - evals[0], evals[2] - evals[1]
     # Elongated sets (|l1 - l2| < |l2 - l3|) take z along the long axis, flat ones along the short.
     z_first = 2 if gap_low < gap_high else 0
@@ -286,7 +290,7 @@ def _fit(points: np.ndarray, solver: str, retry_poor: bool) -> FitResult:
         return FitResult.failed(n)
     centroid = points.mean(axis=0)
     centred = points - centroid
-    size = float(np.abs(centred).max())
+    size = float(np.linalg.norm(centred, axis=1).max())  # rotation-invariant, so fits move with the points
     if size <= _TINY:
         return FitResult.failed(n)
     unit = centred / size

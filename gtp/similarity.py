@@ -89,3 +89,16 @@ def rank_parts(query_bits: np.ndarray, stored_bits: np.ndarray, top_k: int) -> t
     order = np.lexsort((candidates, counts[candidates]))[:t]
     chosen = candidates[order]
     return chosen.astype(np.int64), counts[chosen] / N_POINTS
+
+
+def primitive_kind(sq: Superquadric) -> str:
+    """A coarse name for the solid's kind: proportions and cross-section, e.g. 'rod-cylinder'.
+
+    Proportions from the normalised scales s1 >= s2 >= s3: 'rod' when s2 < 0.5, 'plate' when
+    s3 < 0.5 s2, else 'blob'. Section from the exponents: 'box' (both < 0.5), 'cylinder' (one < 0.5),
+    'ellipsoid' (neither).
+    """
+    s = np.sort(sq.scale)[::-1] / sq.scale.max()
+    proportion = "rod" if s[1] < 0.5 else ("plate" if s[2] < 0.5 * s[1] else "blob")
+    square = int(sq.shape[0] < 0.5) + int(sq.shape[1] < 0.5)
+    return f"{proportion}-{('ellipsoid', 'cylinder', 'box')[square]}"

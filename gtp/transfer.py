@@ -2,16 +2,26 @@
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
 import trimesh
+from scipy.spatial import cKDTree
 
 from gtp.grasps import DEFAULT_GRIPPER_WIDTH, DEFAULT_MU, Grasps, close_jaws
 from gtp.rays import RayCaster
 from gtp.superquadric import Superquadric
 
-METHODS = ("paper",)
+METHODS = ("paper", "gtp")
+# gtp's transfer: how far (radians) the jaw axis may turn while re-optimising for antipodality, and
+# the rings of directions tried inside that cone.
+_REFINE_CONES = (0.06, 0.14, 0.25)
+_REFINE_AZIMUTHS = 8
+_MAX_TURN = 0.7
+_MAX_SHIFT = 0.005
+_ICP_ITERATIONS = 12
+_MAX_ALIGN_POINTS = 400
 
 
 @dataclass(frozen=True)
@@ -73,6 +83,224 @@ def cast_line_on_part(
     return h1 & h2, c1, f1, c2, f2
 
 
+def _proper_axis_maps() -> np.ndarray:
+    """(24, 3, 3) float signed permutation matrices of determinant +1: every way to lay one box on another."""
+    maps = []
+    for perm in itertools.permutations(range(3)):
+        for signs in itertools.product((1.0, -1.0), repeat=3):
+            m = np.zeros((3, 3))
+            m[list(perm), range(3)] = signs
+            if np.linalg.det(m) > 0:
+                maps.append(m)
+    return np.stack(maps)
+
+
+_AXIS_MAPS = _proper_axis_maps()
+
+
+@dataclass(frozen=True)
+class PartAlignment:
+    """An affine map from the stored part onto the query part: x -> linear @ x + offset.
+
+    It lays the stored part's superquadric box onto the query part's box (scale-aware, through each
+    part's normalised coordinates), choosing among the box's symmetric layouts the one whose surface
+    points overlay best, then refines it by rigid ICP of the two surface samples.
+    residual : mean distance of the mapped stored points to the query points, query units
+    """
+
+    linear: np.ndarray
+    offset: np.ndarray
+    residual: float
+
+    def apply(self, points: np.ndarray) -> np.ndarray:
+        return points @ self.linear.T + self.offset
+
+
+def _subsample(points: np.ndarray, n: int) -> np.ndarray:
+    if len(points) <= n:
+        return points
+    return points[np.linspace(0, len(points) - 1, n).astype(np.int64)]
+
+
+def _kabsch(source: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation and translation best moving (n, 3) source onto (n, 3) target (least squares)."""
+    cs, ct = source.mean(axis=0), target.mean(axis=0)
+    u, _, vt = np.linalg.svd((source - cs).T @ (target - ct))
+    d = np.sign(np.linalg.det(vt.T @ u.T))
+    rotation = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+    return rotation, ct - rotation @ cs
+
+
+def align_parts(
+    source: Superquadric, source_points: np.ndarray, target: Superquadric, target_points: np.ndarray
+) -> PartAlignment:
+    """PartAlignment of a stored part onto a query part from their superquadrics and surface samples.
+
+    source_points, target_points : (n_s, 3), (n_t, 3) float surface samples of each part, own frames
+    """
+    src = _subsample(np.asarray(source_points, dtype=np.float64), _MAX_ALIGN_POINTS)
+    dst = _subsample(np.asarray(target_points, dtype=np.float64), _MAX_ALIGN_POINTS)
+    tree = cKDTree(dst)
+    # Stored part frame, normalised by its scales -> query box laid by a symmetric axis map.
+    normalise = np.diag(1.0 / source.scale) @ source.rotation.T  # world -> unit box of the source
+    best: PartAlignment | None = None
+    for axis_map in _AXIS_MAPS:
+        linear = target.rotation @ np.diag(target.scale) @ axis_map @ normalise
+        offset = target.translation - linear @ source.translation
+        mapped = src @ linear.T + offset
+        forward = tree.query(mapped)[0].mean()
+        backward = cKDTree(mapped).query(dst)[0].mean()
+        score = 0.5 * (forward + backward)
+        if best is None or score < best.residual:
+            best = PartAlignment(linear, offset, float(score))
+    assert best is not None
+    linear, offset = best.linear, best.offset
+    residual = best.residual
+    for _ in range(_ICP_ITERATIONS):
+        mapped = src @ linear.T + offset
+        distance, nearest = tree.query(mapped)
+        # Trim the worst fifth: parts rarely overlap everywhere.
+        keep = distance <= np.quantile(distance, 0.8)
+        rotation, shift = _kabsch(mapped[keep], dst[nearest[keep]])
+        linear, offset = rotation @ linear, rotation @ offset + shift
+        new_residual = float(tree.query(src @ linear.T + offset)[0].mean())
+        if residual - new_residual < 1e-4 * residual:
+            residual = min(residual, new_residual)
+            break
+        residual = new_residual
+    return PartAlignment(linear, offset, residual)
+
+
+def _bracket(
+    caster: RayCaster, centres: np.ndarray, directions: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The stretch of material each line crosses nearest to its centre point.
+
+    For m lines (centre, direction): when the centre is inside material, the contacts are the first
+    surfaces met going backwards and forwards; otherwise the nearer of the material stretches that
+    start at the first surface ahead or behind. Returns (m,) bool found, c1, f1 (entry), c2, f2 (exit).
+    """
+    normals = caster.face_normals
+    offset = caster.offset
+    hf, pf, ff = caster.first_hits(centres, directions)
+    hb, pb, fb = caster.first_hits(centres, -directions)
+    exit_ahead = hf & (np.einsum("md,md->m", normals[np.maximum(ff, 0)], directions) > 0)
+    entry_behind = hb & (np.einsum("md,md->m", normals[np.maximum(fb, 0)], directions) < 0)
+    inside = exit_ahead & entry_behind
+    c1, f1 = pb.copy(), fb.copy()
+    c2, f2 = pf.copy(), ff.copy()
+    found = inside.copy()
+    outside = np.flatnonzero(~inside)
+    if len(outside):
+        best_gap = np.full(len(outside), np.inf)
+        for sign, hit, point, face in ((1.0, hf, pf, ff), (-1.0, hb, pb, fb)):
+            d = sign * directions[outside]
+            entering = hit[outside] & (np.einsum("md,md->m", normals[np.maximum(face[outside], 0)], d) < 0)
+            start = point[outside]
+            h2, p2, f2_ = caster.first_hits(np.where(entering[:, None], start, 0.0) + offset * d, d)
+            ok = entering & h2 & (np.einsum("md,md->m", normals[np.maximum(f2_, 0)], d) > 0)
+            gap = np.where(ok, np.linalg.norm(start - centres[outside], axis=1), np.inf)
+            better = gap < best_gap
+            rows = outside[better]
+            best_gap[better] = gap[better]
+            found[rows] = True
+            # Contact 1 is where the jaw axis (along +direction) enters the material.
+            if sign > 0:
+                c1[rows], f1[rows], c2[rows], f2[rows] = (
+                    start[better],
+                    face[outside][better],
+                    p2[better],
+                    f2_[better],
+                )
+            else:
+                c1[rows], f1[rows], c2[rows], f2[rows] = (
+                    p2[better],
+                    f2_[better],
+                    start[better],
+                    face[outside][better],
+                )
+    return found, c1, f1, c2, f2
+
+
+def _cone_directions(axes: np.ndarray) -> np.ndarray:
+    """(k, D, 3) float: each (k, 3) unit axis and rings of directions around it (D = 1 + rings x azimuths)."""
+    helper = np.where(np.abs(axes[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    e1 = np.cross(axes, helper)
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(axes, e1)
+    out = [axes]
+    for ring, angle in enumerate(_REFINE_CONES):
+        for j in range(_REFINE_AZIMUTHS):
+            phi = 2 * np.pi * (j + 0.5 * (ring % 2)) / _REFINE_AZIMUTHS
+            out.append(np.cos(angle) * axes + np.sin(angle) * (np.cos(phi) * e1 + np.sin(phi) * e2))
+    return np.stack(out, axis=1)
+
+
+def _antipodal_from(
+    caster: RayCaster, contacts: np.ndarray, faces: np.ndarray, found: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For contacts on the surface, where a ray pushed in along each one's inward normal leaves the material.
+
+    Returns (k,) bool hit, (k, 3) the far point, (k,) int its face.
+    """
+    inward = -caster.face_normals[np.maximum(faces, 0)]
+    start = np.where(found[:, None], contacts, 0.0) + caster.offset * inward
+    hit, far, far_face = caster.first_hits(start, inward)
+    return hit & found, far, far_face
+
+
+def _land_refined(
+    caster: RayCaster, centres: np.ndarray, axes: np.ndarray, *, gripper_width: float, mu: float
+) -> tuple[np.ndarray, Grasps]:
+    """(k,) bool valid and k grasps: each moved grasp landed and re-optimised locally for antipodality.
+
+    Candidates for each moved grasp (centre, axis): the material stretch its axis crosses nearest the
+    centre, the same for axes turned within the refinement cones, and antipodal pairs grown from the
+    landed contacts (in along one contact's inward normal to the far side, and once more from there).
+    The valid candidate of highest quality is kept if its axis turns at most _MAX_TURN from the moved
+    axis and its centre lies within half its width (plus _MAX_SHIFT) of the moved axis line.
+    """
+    k = len(centres)
+    directions = _cone_directions(axes)  # (k, D, 3)
+    d = directions.shape[1]
+    found, c1, f1, c2, f2 = _bracket(caster, np.repeat(centres, d, axis=0), directions.reshape(-1, 3))
+    pairs = [
+        (found.reshape(k, d), c1.reshape(k, d, 3), f1.reshape(k, d), c2.reshape(k, d, 3), f2.reshape(k, d))
+    ]
+    base_found, base_c1, base_f1 = pairs[0][0][:, 0], pairs[0][1][:, 0], pairs[0][2][:, 0]
+    base_c2, base_f2 = pairs[0][3][:, 0], pairs[0][4][:, 0]
+    # Jaw 1 stays, jaw 2 goes where jaw 1's inward normal leaves the material; then the reverse.
+    hit, far, far_face = _antipodal_from(caster, base_c1, base_f1, base_found)
+    pairs.append((hit[:, None], base_c1[:, None], base_f1[:, None], far[:, None], far_face[:, None]))
+    hit2, back, back_face = _antipodal_from(caster, far, far_face, hit)
+    pairs.append((hit2[:, None], back[:, None], back_face[:, None], far[:, None], far_face[:, None]))
+    hit3, near, near_face = _antipodal_from(caster, base_c2, base_f2, base_found)
+    pairs.append((hit3[:, None], near[:, None], near_face[:, None], base_c2[:, None], base_f2[:, None]))
+    ok_all, c1_all, f1_all, c2_all, f2_all = (
+        np.concatenate(parts, axis=1) for parts in zip(*pairs, strict=True)
+    )
+    n = ok_all.shape[1]
+    flat = ok_all.ravel()
+    a = np.where(flat[:, None], c1_all.reshape(-1, 3), 0.0)
+    b = np.where(flat[:, None], c2_all.reshape(-1, 3), 0.0)
+    fa = np.where(flat, f1_all.ravel(), 0)
+    fb = np.where(flat, f2_all.ravel(), 0)
+    ok, candidates = close_jaws(caster, a, fa, b, fb, gripper_width=gripper_width, mu=mu)
+    ok &= flat
+    # Stay near the stored grasp: bounded turn of the axis and shift of the centre.
+    width = np.maximum(candidates.width, 1e-12)
+    axis = (b - a) / width[:, None]
+    turn = np.einsum("md,md->m", axis, np.repeat(axes, n, axis=0))
+    # Like the study's cast, the jaws may slide along the moved axis; off it they may move little.
+    offset = 0.5 * (a + b) - np.repeat(centres, n, axis=0)
+    along = np.einsum("md,md->m", offset, np.repeat(axes, n, axis=0))
+    off_axis = np.sqrt(np.maximum(np.einsum("md,md->m", offset, offset) - along**2, 0.0))
+    ok &= (turn >= np.cos(_MAX_TURN)) & (off_axis <= 0.5 * width + _MAX_SHIFT)
+    score = np.where(ok, candidates.quality, -1.0).reshape(k, n)
+    choice = np.argmax(score, axis=1)
+    return score[np.arange(k), choice] > 0, candidates.take(np.arange(k) * n + choice)
+
+
 def transfer_grasps(
     source: Superquadric,
     grasps: Grasps,
@@ -84,6 +312,8 @@ def transfer_grasps(
     mu: float = DEFAULT_MU,
     method: str = "paper",
     caster: RayCaster | None = None,
+    source_points: np.ndarray | None = None,
+    target_points: np.ndarray | None = None,
 ) -> TransferResult:
     """TransferResult of carrying a stored part's grasps onto a part of the query mesh.
 
@@ -92,6 +322,10 @@ def transfer_grasps(
     method "paper" : the study's transfer: move the contacts by the rigid transform between the two
                      superquadric frames, then cast the line through the moved contacts onto the query
                      part; no hit, or a pair that is not a valid grasp on the query mesh, is invalid.
+    method "gtp"   : align the parts (scale-aware box layout chosen by surface overlay, refined by ICP of
+                     source_points onto target_points, both required), move the grasp's centre and axis,
+                     land the jaws on the material the axis crosses nearest the centre and re-optimise
+                     the axis locally for antipodality; a grasp with no valid landing is invalid.
     """
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
@@ -99,6 +333,20 @@ def transfer_grasps(
     if k == 0:
         return TransferResult.empty()
     caster = caster or RayCaster(mesh)
+    if method == "gtp":
+        if source_points is None or target_points is None:
+            raise ValueError(
+                "method 'gtp' needs source_points and target_points (the parts' surface samples)"
+            )
+        alignment = align_parts(source, source_points, target, target_points)
+        moved = alignment.apply(grasps.contacts.reshape(-1, 3)).reshape(k, 2, 3)
+        axis = moved[:, 1] - moved[:, 0]
+        length = np.linalg.norm(axis, axis=1)
+        usable = length > 0
+        axes = axis / np.where(usable, length, 1.0)[:, None]
+        valid, landed = _land_refined(caster, moved.mean(axis=1), axes, gripper_width=gripper_width, mu=mu)
+        valid &= usable
+        return TransferResult(landed.take(valid), np.flatnonzero(valid), k, int(valid.sum()))
     part_faces = np.asarray(part_faces, dtype=np.int64)
     transform = target_from_source(source, target)
     moved = grasps.contacts @ transform[:3, :3].T + transform[:3, 3]  # (k, 2, 3)

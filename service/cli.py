@@ -229,12 +229,15 @@ def add_transfer_command(subparsers: Subparsers) -> None:
     parser.set_defaults(func=_transfer)
 
 
+from service.evaluation import add_eval_command  # noqa: E402 (listed with the others below)
+
 SUBCOMMANDS: list[Callable[[Subparsers], None]] = [
     add_serve_command,
     add_db_command,
     add_demo_command,
     add_ingest_command,
     add_transfer_command,
+    add_eval_command,
 ]
 
 

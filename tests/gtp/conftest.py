@@ -7,10 +7,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 import trimesh
+from hypothesis import settings
 from scipy.spatial.transform import Rotation
 
 from gtp.catalog import demo_catalog
 from gtp.superquadric import Superquadric
+
+# Property tests draw the same examples on every run and machine: a red run is reproducible.
+settings.register_profile("gtp", derandomize=True, deadline=None, print_blob=True)
+settings.load_profile("gtp")
 
 MESHES = Path(__file__).resolve().parents[2].parent / "shared" / "meshes"
 
