@@ -261,7 +261,13 @@ def create_app(settings: Settings | None = None, service: Service | None = None)
         gripper_width: WidthField = 0.085,
         mu: MuField = 0.5,
         exclude_object_id: Annotated[list[int] | None, Form()] = None,
-        method: Annotated[str, Form(description="transfer method passed to gtp.transfer")] = "paper",
+        method: Annotated[
+            str,
+            Form(
+                description="'gtp' (default): parts aligned by surface registration, jaws landed and "
+                "re-optimised for antipodality; 'paper': the study's superquadric-frame transfer"
+            ),
+        ] = "gtp",
         file_format: FormatField = None,
     ) -> dict:
         """Grasps for the mesh carried over from the most similar stored parts."""

@@ -259,6 +259,7 @@ class _StoredPart:
     grasp_ids: np.ndarray
     object_id: int
     object_name: str
+    points: np.ndarray
 
 
 def transfer_mesh(
@@ -270,7 +271,7 @@ def transfer_mesh(
     gripper_width: float = 0.085,
     mu: float = 0.5,
     exclude_object_ids: Iterable[int] = (),
-    method: str = "paper",
+    method: str = "gtp",
     seed: int | None = None,
 ) -> TransferOutcome:
     """Grasps for the mesh from the stored parts most similar to each of its parts.
@@ -309,7 +310,12 @@ def transfer_mesh(
         for part_id, row in rows.items():
             grasps, grasp_ids = repositories.grasps_of(row)
             stored[part_id] = _StoredPart(
-                repositories.superquadric_of(row), grasps, grasp_ids, row.object_id, row.object.name
+                repositories.superquadric_of(row),
+                grasps,
+                grasp_ids,
+                row.object_id,
+                row.object.name,
+                repositories.points_of(row),
             )
     for r in ranked:
         # A part deleted between ranking and loading is skipped.
@@ -339,6 +345,8 @@ def transfer_mesh(
                 mu=mu,
                 method=method,
                 caster=caster,
+                source_points=source.points,
+                target_points=part.points,
             )
             attempted += int(carried.attempted)
             valid += int(carried.valid)
