@@ -252,13 +252,65 @@ def _antipodal_from(
 def _land_refined(
     caster: RayCaster, centres: np.ndarray, axes: np.ndarray, *, gripper_width: float, mu: float
 ) -> tuple[np.ndarray, Grasps]:
+    """(k,) bool valid and k grasps landed from moved centres and axes (see _land_near).
+
+    Grasps that find no valid landing from their own centre try again from centres moved off the
+    axis by up to _MAX_SHIFT, within the same bounds.
+    """
+    valid, grasps = _land_near(caster, centres, axes, centres, gripper_width=gripper_width, mu=mu)
+    retry = np.flatnonzero(~valid)
+    if len(retry) == 0:
+        return valid, grasps
+    helper = np.where(np.abs(axes[retry, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    e1 = np.cross(axes[retry], helper)
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(axes[retry], e1)
+    for radius in (0.5 * _MAX_SHIFT, _MAX_SHIFT):
+        for phi in np.linspace(0, 2 * np.pi, 6, endpoint=False):
+            if len(retry) == 0:
+                break
+            start = centres[retry] + radius * (np.cos(phi) * e1 + np.sin(phi) * e2)
+            ok, landed = _land_near(
+                caster, start, axes[retry], centres[retry], gripper_width=gripper_width, mu=mu
+            )
+            if np.any(ok):
+                rows = retry[ok]
+                valid[rows] = True
+                grasps = _replace_rows(grasps, rows, landed.take(ok))
+                keep = ~ok
+                retry, e1, e2 = retry[keep], e1[keep], e2[keep]
+    return valid, grasps
+
+
+def _replace_rows(grasps: Grasps, rows: np.ndarray, new: Grasps) -> Grasps:
+    contacts, normals = grasps.contacts.copy(), grasps.normals.copy()
+    quality, faces = grasps.quality.copy(), grasps.faces.copy()
+    contacts[rows], normals[rows], quality[rows], faces[rows] = (
+        new.contacts,
+        new.normals,
+        new.quality,
+        new.faces,
+    )
+    return Grasps(contacts, normals, quality, faces)
+
+
+def _land_near(
+    caster: RayCaster,
+    centres: np.ndarray,
+    axes: np.ndarray,
+    anchors: np.ndarray,
+    *,
+    gripper_width: float,
+    mu: float,
+) -> tuple[np.ndarray, Grasps]:
     """(k,) bool valid and k grasps: each moved grasp landed and re-optimised locally for antipodality.
 
     Candidates for each moved grasp (centre, axis): the material stretch its axis crosses nearest the
     centre, the same for axes turned within the refinement cones, and antipodal pairs grown from the
     landed contacts (in along one contact's inward normal to the far side, and once more from there).
     The valid candidate of highest quality is kept if its axis turns at most _MAX_TURN from the moved
-    axis and its centre lies within half its width (plus _MAX_SHIFT) of the moved axis line.
+    axis and its centre lies within half its width (plus _MAX_SHIFT) of the moved axis line, the line
+    through `anchors` (the moved centres) along `axes`.
     """
     k = len(centres)
     directions = _cone_directions(axes)  # (k, D, 3)
@@ -292,7 +344,7 @@ def _land_refined(
     axis = (b - a) / width[:, None]
     turn = np.einsum("md,md->m", axis, np.repeat(axes, n, axis=0))
     # Like the study's cast, the jaws may slide along the moved axis; off it they may move little.
-    offset = 0.5 * (a + b) - np.repeat(centres, n, axis=0)
+    offset = 0.5 * (a + b) - np.repeat(anchors, n, axis=0)
     along = np.einsum("md,md->m", offset, np.repeat(axes, n, axis=0))
     off_axis = np.sqrt(np.maximum(np.einsum("md,md->m", offset, offset) - along**2, 0.0))
     ok &= (turn >= np.cos(_MAX_TURN)) & (off_axis <= 0.5 * width + _MAX_SHIFT)
