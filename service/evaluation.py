@@ -173,8 +173,13 @@ def evaluate(
     gripper_width: float = 0.085,
     mu: float = 0.5,
     progress: bool = True,
+    database_url: str | None = None,
 ) -> dict[str, Any]:
-    """Every figure of the leave-one-out protocol over the objects, as a JSON-ready dict."""
+    """Every figure of the leave-one-out protocol over the objects, as a JSON-ready dict.
+
+    The objects are stored in a fresh SQLite file in workdir, or in the (empty) database at
+    database_url when one is given.
+    """
     from tqdm import tqdm
 
     from gtp.grasps import plan_grasps
@@ -184,10 +189,11 @@ def evaluate(
     from service.usecases import Service, read_mesh, store_object, transfer_mesh
 
     workdir.mkdir(parents=True, exist_ok=True)
-    db_path = workdir / "eval.db"
-    for stale in workdir.glob("eval.db*"):
-        stale.unlink()
-    url = f"sqlite:///{db_path}"
+    if database_url is None:
+        for stale in workdir.glob("eval.db*"):
+            stale.unlink()
+        database_url = f"sqlite:///{workdir / 'eval.db'}"
+    url = database_url
     upgrade(url)
     settings = Settings(database_url=url, seed=seed, grasps_per_part=grasps_per_part)
     service = Service.from_settings(settings)
