@@ -225,7 +225,10 @@ def add_transfer_command(subparsers: Subparsers) -> None:
         help="leave this stored object out (repeatable)",
     )
     parser.add_argument(
-        "--method", default="gtp", choices=["gtp", "paper"], help="transfer method (default: gtp; paper: the study's)"
+        "--method",
+        default="gtp",
+        choices=["gtp", "paper"],
+        help="transfer method (default: gtp; paper: the study's)",
     )
     parser.add_argument("--compact", action="store_true", help="print the JSON on one line")
     parser.set_defaults(func=_transfer)
