@@ -102,3 +102,59 @@ def primitive_kind(sq: Superquadric) -> str:
     proportion = "rod" if s[1] < 0.5 else ("plate" if s[2] < 0.5 * s[1] else "blob")
     square = int(sq.shape[0] < 0.5) + int(sq.shape[1] < 0.5)
     return f"{proportion}-{('ellipsoid', 'cylinder', 'box')[square]}"
+
+
+# ---- gtp's ranking: volume difference, size and a surface descriptor ------------------------------
+D2_BINS = 16
+_D2_PAIRS = 3000
+_D2_SEED = 20240612
+# Weights of the size and surface terms beside the volume difference (all three lie in [0, ~1]).
+SIZE_WEIGHT = 0.25
+SURFACE_WEIGHT = 0.5
+# How many parts the Hamming scan shortlists per wanted match before re-ranking.
+SHORTLIST_FACTOR = 4
+
+
+def shape_distribution(points: np.ndarray) -> np.ndarray:
+    """(D2_BINS,) float histogram (sums to 1) of distances between surface points, over their maximum.
+
+    The D2 shape distribution: blind to pose and size, and it sees the part's actual surface (a hollow
+    shell, a bent handle) where its superquadric cannot. Pairs come from a fixed generator, so the same
+    points give the same histogram on every machine.
+    points : (n, 3) float surface samples of one part
+    """
+    points = np.asanyarray(points, dtype=np.float64)
+    n = len(points)
+    if n < 2:
+        return np.full(D2_BINS, 1.0 / D2_BINS)
+    pairs = np.random.Generator(np.random.PCG64(_D2_SEED)).integers(0, n, size=(_D2_PAIRS, 2))
+    distance = np.linalg.norm(points[pairs[:, 0]] - points[pairs[:, 1]], axis=1)
+    top = distance.max()
+    if top <= 0:
+        return np.full(D2_BINS, 1.0 / D2_BINS)
+    counts = np.bincount(
+        np.minimum((distance / top * D2_BINS).astype(np.int64), D2_BINS - 1), minlength=D2_BINS
+    )
+    return counts / counts.sum()
+
+
+def part_size(sq: Superquadric) -> float:
+    """A part's size: the cube root of its superquadric's volume."""
+    return float(sq.volume ** (1.0 / 3.0))
+
+
+def combined_distance(
+    volume_distance: np.ndarray,
+    query_size: float,
+    sizes: np.ndarray,
+    query_d2: np.ndarray,
+    d2: np.ndarray,
+) -> np.ndarray:
+    """(c,) float gtp's part distance: volume difference + size ratio + surface-shape difference.
+
+    volume_distance : (c,) float the study's distance (occupancy Hamming fraction)
+    sizes           : (c,) float candidate part sizes; d2: (c, D2_BINS) their shape distributions
+    """
+    size_term = np.abs(np.log(np.maximum(sizes, 1e-12) / max(query_size, 1e-12)))
+    surface_term = 0.5 * np.abs(d2 - query_d2[None, :]).sum(axis=1)
+    return volume_distance + SIZE_WEIGHT * size_term + SURFACE_WEIGHT * surface_term

@@ -27,7 +27,7 @@ from service.store.models import ObjectRow, PartRow
 
 if TYPE_CHECKING:
     from gtp.grasps import Grasps, PlanResult
-    from gtp.segmentation import Segmentation
+    from gtp.segmentation import Part, Segmentation
     from gtp.superquadric import Superquadric
 
 log = logging.getLogger("gtp.service")
@@ -218,7 +218,11 @@ def health(service: Service) -> dict[str, object]:
 # ---- transfer -----------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Match:
-    """A stored part ranked for a query part; distance in [0, 1] (0: same normalised solid)."""
+    """A stored part ranked for a query part.
+
+    distance: 0 for the same normalised solid; the study's volume difference (in [0, 1]) for method
+    'paper', gtp's combined distance (volume difference + size and surface-shape terms) for 'gtp'.
+    """
 
     part_id: int
     object_id: int
@@ -262,6 +266,27 @@ class _StoredPart:
     points: np.ndarray
 
 
+def _rerank(
+    part: Part, ranked: list[tuple[int, float]], stored: dict[int, _StoredPart], top_k: int
+) -> list[tuple[int, float]]:
+    """The top_k of a shortlist by gtp's combined distance (volume difference, size, surface shape)."""
+    from gtp.similarity import combined_distance, part_size, shape_distribution
+
+    present = [(i, d) for i, d in ranked if i in stored]
+    if not present:
+        return []
+    ids = np.array([i for i, _ in present], dtype=np.int64)
+    combined = combined_distance(
+        np.array([d for _, d in present]),
+        part_size(part.superquadric),
+        np.array([part_size(stored[i].superquadric) for i in ids]),
+        shape_distribution(part.points),
+        np.stack([shape_distribution(stored[i].points) for i in ids]),
+    )
+    order = np.lexsort((ids, combined))[:top_k]
+    return [(int(ids[j]), float(combined[j])) for j in order]
+
+
 def transfer_mesh(
     service: Service,
     mesh: trimesh.Trimesh,
@@ -282,7 +307,7 @@ def transfer_mesh(
     from gtp.grasps import Grasps, assign_grasps, plan_grasps  # noqa: F811 (the runtime class)
     from gtp.rays import RayCaster
     from gtp.segmentation import segment_mesh
-    from gtp.similarity import occupancy_bits, rank_parts
+    from gtp.similarity import SHORTLIST_FACTOR, occupancy_bits, rank_parts
     from gtp.transfer import METHODS, transfer_grasps
 
     if method not in METHODS:
@@ -298,11 +323,15 @@ def transfer_mesh(
         table = service.index.table(session)
         candidates = np.flatnonzero(~np.isin(table.object_ids, excluded))  # (c,) rows of the table
         ranked: list[list[tuple[int, float]]] = []
+        # gtp's ranking re-orders a longer shortlist of the study's by size and surface shape.
+        shortlist = top_k * SHORTLIST_FACTOR if method == "gtp" else top_k
         for part in segmentation.parts:
             if len(candidates) == 0:
                 ranked.append([])
                 continue
-            order, distances = rank_parts(occupancy_bits(part.superquadric), table.bits[candidates], top_k)
+            order, distances = rank_parts(
+                occupancy_bits(part.superquadric), table.bits[candidates], shortlist
+            )
             ids = table.part_ids[candidates[order]]
             ranked.append([(int(i), float(d)) for i, d in zip(ids, distances, strict=True)])
         rows = repositories.get_parts_with_grasps(session, sorted({i for r in ranked for i, _ in r}))
@@ -317,6 +346,8 @@ def transfer_mesh(
                 row.object.name,
                 repositories.points_of(row),
             )
+    if method == "gtp":
+        ranked = [_rerank(part, r, stored, top_k) for part, r in zip(segmentation.parts, ranked, strict=True)]
     for r in ranked:
         # A part deleted between ranking and loading is skipped.
         matches.append([Match(i, stored[i].object_id, stored[i].object_name, d) for i, d in r if i in stored])
