@@ -111,6 +111,7 @@ _D2_SEED = 20240612
 # Weights of the size and surface terms beside the volume difference (all three lie in [0, ~1]).
 SIZE_WEIGHT = 0.25
 SURFACE_WEIGHT = 0.5
+PROPORTION_WEIGHT = 0.25
 # How many parts the Hamming scan shortlists per wanted match before re-ranking.
 SHORTLIST_FACTOR = 4
 
@@ -138,6 +139,12 @@ def shape_distribution(points: np.ndarray) -> np.ndarray:
     return counts / counts.sum()
 
 
+def proportions(sq: Superquadric) -> np.ndarray:
+    """(2,) float log ratios of the sorted scales, log(s2 / s1) and log(s3 / s2): rod, plate or blob."""
+    s = np.sort(sq.scale)[::-1]
+    return np.log(np.maximum(s[1:], 1e-12) / np.maximum(s[:-1], 1e-12))
+
+
 def part_size(sq: Superquadric) -> float:
     """A part's size: the cube root of its superquadric's volume."""
     return float(sq.volume ** (1.0 / 3.0))
@@ -145,16 +152,24 @@ def part_size(sq: Superquadric) -> float:
 
 def combined_distance(
     volume_distance: np.ndarray,
-    query_size: float,
-    sizes: np.ndarray,
+    query: Superquadric,
+    candidates: list[Superquadric],
     query_d2: np.ndarray,
     d2: np.ndarray,
 ) -> np.ndarray:
-    """(c,) float gtp's part distance: volume difference + size ratio + surface-shape difference.
+    """(c,) float gtp's part distance: volume difference + size, proportion and surface-shape terms.
 
-    volume_distance : (c,) float the study's distance (occupancy Hamming fraction)
-    sizes           : (c,) float candidate part sizes; d2: (c, D2_BINS) their shape distributions
+    volume_distance : (c,) float the study's distance (occupancy Hamming fraction) to each candidate
+    query, candidates : the query part's and the c candidates' superquadrics
+    query_d2, d2    : (D2_BINS,) and (c, D2_BINS) float shape distributions of their surface samples
     """
-    size_term = np.abs(np.log(np.maximum(sizes, 1e-12) / max(query_size, 1e-12)))
+    sizes = np.array([part_size(c) for c in candidates])
+    size_term = np.abs(np.log(np.maximum(sizes, 1e-12) / max(part_size(query), 1e-12)))
+    shape_term = np.abs(np.stack([proportions(c) for c in candidates]) - proportions(query)).sum(axis=1)
     surface_term = 0.5 * np.abs(d2 - query_d2[None, :]).sum(axis=1)
-    return volume_distance + SIZE_WEIGHT * size_term + SURFACE_WEIGHT * surface_term
+    return (
+        volume_distance
+        + SIZE_WEIGHT * size_term
+        + PROPORTION_WEIGHT * shape_term
+        + SURFACE_WEIGHT * surface_term
+    )

@@ -19,6 +19,8 @@ METHODS = ("paper", "gtp")
 _REFINE_CONES = (0.06, 0.14, 0.25)
 _REFINE_AZIMUTHS = 8
 _MAX_TURN = 0.7
+_BISECTOR_STEPS = 3
+_GOOD_QUALITY = 0.9
 _MAX_SHIFT = 0.005
 _ICP_ITERATIONS = 12
 _MAX_ALIGN_POINTS = 400
@@ -254,11 +256,11 @@ def _land_refined(
 ) -> tuple[np.ndarray, Grasps]:
     """(k,) bool valid and k grasps landed from moved centres and axes (see _land_near).
 
-    Grasps that find no valid landing from their own centre try again from centres moved off the
-    axis by up to _MAX_SHIFT, within the same bounds.
+    Grasps that find no valid landing from their own centre, or only one below _GOOD_QUALITY, try
+    again from centres moved off the axis by up to _MAX_SHIFT, within the same bounds; the best is kept.
     """
     valid, grasps = _land_near(caster, centres, axes, centres, gripper_width=gripper_width, mu=mu)
-    retry = np.flatnonzero(~valid)
+    retry = np.flatnonzero(~valid | (grasps.quality < _GOOD_QUALITY))
     if len(retry) == 0:
         return valid, grasps
     helper = np.where(np.abs(axes[retry, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
@@ -267,18 +269,15 @@ def _land_refined(
     e2 = np.cross(axes[retry], e1)
     for radius in (0.5 * _MAX_SHIFT, _MAX_SHIFT):
         for phi in np.linspace(0, 2 * np.pi, 6, endpoint=False):
-            if len(retry) == 0:
-                break
             start = centres[retry] + radius * (np.cos(phi) * e1 + np.sin(phi) * e2)
             ok, landed = _land_near(
                 caster, start, axes[retry], centres[retry], gripper_width=gripper_width, mu=mu
             )
-            if np.any(ok):
-                rows = retry[ok]
+            better = ok & (~valid[retry] | (landed.quality > grasps.quality[retry]))
+            if np.any(better):
+                rows = retry[better]
                 valid[rows] = True
-                grasps = _replace_rows(grasps, rows, landed.take(ok))
-                keep = ~ok
-                retry, e1, e2 = retry[keep], e1[keep], e2[keep]
+                grasps = _replace_rows(grasps, rows, landed.take(better))
     return valid, grasps
 
 
@@ -328,6 +327,20 @@ def _land_near(
     pairs.append((hit2[:, None], back[:, None], back_face[:, None], far[:, None], far_face[:, None]))
     hit3, near, near_face = _antipodal_from(caster, base_c2, base_f2, base_found)
     pairs.append((hit3[:, None], near[:, None], near_face[:, None], base_c2[:, None], base_f2[:, None]))
+    # Turn the axis, about the same centre, towards the bisector of the two contact normals: at an
+    # antipodal pair n2 = -n1 = axis, so each step reduces the larger friction-cone angle.
+    found_i, c1_i, f1_i, c2_i, f2_i = base_found, base_c1, base_f1, base_c2, base_f2
+    axis_i = axes
+    for _ in range(_BISECTOR_STEPS):
+        n1 = caster.face_normals[np.maximum(f1_i, 0)]
+        n2 = caster.face_normals[np.maximum(f2_i, 0)]
+        bisector = n2 - n1
+        length = np.linalg.norm(bisector, axis=1)
+        step_ok = found_i & (length > 1e-9)
+        axis_i = np.where(step_ok[:, None], bisector / np.maximum(length, 1e-12)[:, None], axis_i)
+        found_i, c1_i, f1_i, c2_i, f2_i = _bracket(caster, centres, axis_i)
+        found_i &= step_ok
+        pairs.append((found_i[:, None], c1_i[:, None], f1_i[:, None], c2_i[:, None], f2_i[:, None]))
     ok_all, c1_all, f1_all, c2_all, f2_all = (
         np.concatenate(parts, axis=1) for parts in zip(*pairs, strict=True)
     )
@@ -366,6 +379,7 @@ def transfer_grasps(
     caster: RayCaster | None = None,
     source_points: np.ndarray | None = None,
     target_points: np.ndarray | None = None,
+    alignment: PartAlignment | None = None,
 ) -> TransferResult:
     """TransferResult of carrying a stored part's grasps onto a part of the query mesh.
 
@@ -378,6 +392,7 @@ def transfer_grasps(
                      source_points onto target_points, both required), move the grasp's centre and axis,
                      land the jaws on the material the axis crosses nearest the centre and re-optimise
                      the axis locally for antipodality; a grasp with no valid landing is invalid.
+                     A precomputed `alignment` of the two parts may be passed instead of the samples.
     """
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
@@ -386,11 +401,12 @@ def transfer_grasps(
         return TransferResult.empty()
     caster = caster or RayCaster(mesh)
     if method == "gtp":
-        if source_points is None or target_points is None:
-            raise ValueError(
-                "method 'gtp' needs source_points and target_points (the parts' surface samples)"
-            )
-        alignment = align_parts(source, source_points, target, target_points)
+        if alignment is None:
+            if source_points is None or target_points is None:
+                raise ValueError(
+                    "method 'gtp' needs source_points and target_points (the parts' surface samples)"
+                )
+            alignment = align_parts(source, source_points, target, target_points)
         moved = alignment.apply(grasps.contacts.reshape(-1, 3)).reshape(k, 2, 3)
         axis = moved[:, 1] - moved[:, 0]
         length = np.linalg.norm(axis, axis=1)
@@ -421,3 +437,36 @@ def transfer_grasps(
         result = Grasps.empty()
     source_index = np.flatnonzero(valid)
     return TransferResult(result, source_index, k, int(valid.sum()))
+
+
+# How many re-ranked candidates are aligned to the query part, and the weight of the alignment
+# residual (relative to the query part's size) beside the similarity distance.
+ALIGN_CANDIDATES = 6
+ALIGNMENT_WEIGHT = 5.0
+
+
+def rank_by_alignment(
+    target: Superquadric,
+    target_points: np.ndarray,
+    sources: list[tuple[Superquadric, np.ndarray]],
+    distances: np.ndarray,
+    top_k: int,
+) -> list[tuple[int, float, PartAlignment]]:
+    """The top_k sources by distance plus how well their surface overlays the query part once aligned.
+
+    sources   : (superquadric, (n_s, 3) surface sample) of each candidate stored part, best first
+    distances : (c,) float their similarity distances
+    Returns (index into sources, score, alignment) best first; only the first ALIGN_CANDIDATES are
+    aligned (the rest keep their order behind them).
+    """
+    from gtp.similarity import part_size
+
+    size = max(part_size(target), 1e-12)
+    scored = []
+    for index, (sq, points) in enumerate(sources[:ALIGN_CANDIDATES]):
+        alignment = align_parts(sq, points, target, target_points)
+        scored.append(
+            (float(distances[index]) + ALIGNMENT_WEIGHT * alignment.residual / size, index, alignment)
+        )
+    scored.sort(key=lambda item: (item[0], item[1]))
+    return [(index, score, alignment) for score, index, alignment in scored[:top_k]]

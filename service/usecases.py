@@ -29,6 +29,7 @@ if TYPE_CHECKING:
     from gtp.grasps import Grasps, PlanResult
     from gtp.segmentation import Part, Segmentation
     from gtp.superquadric import Superquadric
+    from gtp.transfer import PartAlignment
 
 log = logging.getLogger("gtp.service")
 
@@ -268,9 +269,11 @@ class _StoredPart:
 
 def _rerank(
     part: Part, ranked: list[tuple[int, float]], stored: dict[int, _StoredPart], top_k: int
-) -> list[tuple[int, float]]:
-    """The top_k of a shortlist by gtp's combined distance (volume difference, size, surface shape)."""
-    from gtp.similarity import combined_distance, part_size, shape_distribution
+) -> list[tuple[int, float, PartAlignment]]:
+    """gtp's top_k of a shortlist: combined distance (volume difference, size, proportions, surface
+    shape), then how well each candidate's surface overlays the query part once aligned."""
+    from gtp.similarity import combined_distance, shape_distribution
+    from gtp.transfer import rank_by_alignment
 
     present = [(i, d) for i, d in ranked if i in stored]
     if not present:
@@ -278,13 +281,15 @@ def _rerank(
     ids = np.array([i for i, _ in present], dtype=np.int64)
     combined = combined_distance(
         np.array([d for _, d in present]),
-        part_size(part.superquadric),
-        np.array([part_size(stored[i].superquadric) for i in ids]),
+        part.superquadric,
+        [stored[i].superquadric for i in ids],
         shape_distribution(part.points),
         np.stack([shape_distribution(stored[i].points) for i in ids]),
     )
-    order = np.lexsort((ids, combined))[:top_k]
-    return [(int(ids[j]), float(combined[j])) for j in order]
+    order = np.lexsort((ids, combined))
+    sources = [(stored[int(ids[j])].superquadric, stored[int(ids[j])].points) for j in order]
+    chosen = rank_by_alignment(part.superquadric, part.points, sources, combined[order], top_k)
+    return [(int(ids[order[index]]), score, alignment) for index, score, alignment in chosen]
 
 
 def transfer_mesh(
@@ -346,8 +351,14 @@ def transfer_mesh(
                 row.object.name,
                 repositories.points_of(row),
             )
+    alignments: dict[tuple[int, int], PartAlignment] = {}
     if method == "gtp":
-        ranked = [_rerank(part, r, stored, top_k) for part, r in zip(segmentation.parts, ranked, strict=True)]
+        reranked = [
+            _rerank(part, r, stored, top_k) for part, r in zip(segmentation.parts, ranked, strict=True)
+        ]
+        for part, r in zip(segmentation.parts, reranked, strict=True):
+            alignments.update({(part.index, i): alignment for i, _, alignment in r})
+        ranked = [[(i, d) for i, d, _ in r] for r in reranked]
     for r in ranked:
         # A part deleted between ranking and loading is skipped.
         matches.append([Match(i, stored[i].object_id, stored[i].object_name, d) for i, d in r if i in stored])
@@ -378,6 +389,7 @@ def transfer_mesh(
                 caster=caster,
                 source_points=source.points,
                 target_points=part.points,
+                alignment=alignments.get((part.index, match.part_id)),
             )
             attempted += int(carried.attempted)
             valid += int(carried.valid)
