@@ -74,8 +74,11 @@ class ObjectResult:
     query_ms: float
     direct_ms: float
     direct_n: int
+    direct_quality: float
+    category_in_database: bool
     top1_same_category: float | None
     top1_same_kind: float | None
+    top1_category_or_kind: float | None
     valid_qualities: list[float] = field(repr=False, default_factory=list)
     precomputed_qualities: list[float] = field(repr=False, default_factory=list)
 
@@ -148,18 +151,22 @@ def _top1_rates(
     categories: dict[int, str | None],
     kinds: dict[int, str],
     query_kinds: list[str],
-) -> tuple[float | None, float | None]:
-    same_category, same_kind, n = 0, 0, 0
+) -> tuple[float | None, float | None, float | None]:
+    """Shares of query parts whose best match is of the same category, primitive kind, or either."""
+    same_category = same_kind = either = n = 0
     for part_matches, kind in zip(outcome.matches, query_kinds, strict=True):
         if not part_matches:
             continue
         best = part_matches[0]
         n += 1
-        same_category += int(category is not None and categories.get(best.object_id) == category)
-        same_kind += int(kinds.get(best.part_id) == kind)
+        cat = category is not None and categories.get(best.object_id) == category
+        knd = kinds.get(best.part_id) == kind
+        same_category += int(cat)
+        same_kind += int(knd)
+        either += int(cat or knd)
     if n == 0:
-        return None, None
-    return same_category / n, same_kind / n
+        return None, None, None
+    return same_category / n, same_kind / n, either / n
 
 
 def evaluate(
@@ -238,6 +245,7 @@ def evaluate(
                     qualities += repositories.grasps_of(part_row)[0].quality.tolist()
                 precomputed[obj.name] = qualities
 
+        object_categories = {o.name: o.category for o in objects}
         results: list[ObjectResult] = []
         for method in methods:
             for obj in objects:
@@ -268,7 +276,10 @@ def evaluate(
                 )
                 direct_ms = (time.perf_counter() - t0) * 1e3
                 query_kinds = [primitive_kind(p.superquadric) for p in outcome.segmentation.parts]
-                top1_cat, top1_kind = _top1_rates(outcome, obj.category, categories, kinds, query_kinds)
+                top1_cat, top1_kind, top1_either = _top1_rates(
+                    outcome, obj.category, categories, kinds, query_kinds
+                )
+                others = {c for other, c in object_categories.items() if other != obj.name}
                 own = precomputed[obj.name]
                 results.append(
                     ObjectResult(
@@ -288,8 +299,11 @@ def evaluate(
                         query_ms=query_ms,
                         direct_ms=direct_ms,
                         direct_n=len(direct.grasps),
+                        direct_quality=float(direct.grasps.quality.mean()) if len(direct.grasps) else 0.0,
+                        category_in_database=obj.category is not None and obj.category in others,
                         top1_same_category=top1_cat,
                         top1_same_kind=top1_kind,
+                        top1_category_or_kind=top1_either,
                         valid_qualities=carried.tolist(),
                         precomputed_qualities=list(own),
                     )
@@ -339,6 +353,7 @@ def summarise(results: list[ObjectResult]) -> dict[str, dict[str, float]]:
         attempted = sum(r.attempted for r in rows)
         top1 = [r.top1_same_category for r in rows if r.top1_same_category is not None]
         kind = [r.top1_same_kind for r in rows if r.top1_same_kind is not None]
+        either = [r.top1_category_or_kind for r in rows if r.top1_category_or_kind is not None]
         summary[method] = {
             "attempted": attempted,
             "valid": sum(r.valid for r in rows),
@@ -351,6 +366,13 @@ def summarise(results: list[ObjectResult]) -> dict[str, dict[str, float]]:
             "min_returned": min(r.n_returned for r in rows),
             "top1_same_category": float(np.mean(top1)) if top1 else float("nan"),
             "top1_same_kind": float(np.mean(kind)) if kind else float("nan"),
+            "top1_category_or_kind": float(np.mean(either)) if either else float("nan"),
+            "direct_quality_mean": float(np.mean([r.direct_quality for r in rows])),
+            "objects": len(rows),
+            "objects_p_valid_ge_0.9": sum(r.p_valid >= 0.9 for r in rows),
+            "objects_quality_valid_ge_0.9": sum(r.quality_valid >= 0.9 for r in rows),
+            "objects_quality_ge_0.9_direct": sum(r.quality_valid >= 0.9 * r.direct_quality for r in rows),
+            "objects_returned_ge_20": sum(r.n_returned >= 20 for r in rows),
         }
     return summary
 
@@ -382,8 +404,8 @@ def render_markdown(report: dict[str, Any], title: str) -> str:
             f"## Method `{method}`",
             "",
             "| object | P(valid) | study | q all | study | q valid | study | q precomputed | study "
-            "| attempted | returned (planned) | query ms | direct ms |",
-            "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+            "| attempted | returned (planned) | query ms | direct ms | q direct | category stored |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         for r in rows:
             study = STUDY_TABLE_1.get(r["name"])
@@ -393,7 +415,8 @@ def render_markdown(report: dict[str, Any], title: str) -> str:
                 f"| {label} | {_f(r['p_valid'], 2)} | {st[0]} | {_f(r['quality_all'])} | {st[1]} | "
                 f"{_f(r['quality_valid'])} | {st[2]} | {_f(r['quality_precomputed'])} | {st[3]} | "
                 f"{r['attempted']} | {r['n_returned']} ({r['n_planned']}) | {r['query_ms']:.0f} | "
-                f"{r['direct_ms']:.0f} |"
+                f"{r['direct_ms']:.0f} | {_f(r['direct_quality'])} | "
+                f"{'yes' if r['category_in_database'] else 'no'} |"
             )
         m = report["summary"][method]
         lines += [
@@ -404,11 +427,35 @@ def render_markdown(report: dict[str, Any], title: str) -> str:
             f"median query {m['query_ms_median']:.0f} ms against {m['direct_ms_median']:.0f} ms to plan "
             f"as many grasps directly; every object got at least {m['min_returned']} grasps. Top-1 match "
             f"of the same category: {_f(m['top1_same_category'], 2)}; of the same primitive kind: "
-            f"{_f(m['top1_same_kind'], 2)}.",
+            f"{_f(m['top1_same_kind'], 2)}; of either: {_f(m['top1_category_or_kind'], 2)} (means over "
+            "objects of the shares of their query parts).",
+            "",
+            f"Against the targets of issue 5, of {m['objects']} objects: P(valid) >= 0.9 for "
+            f"{m['objects_p_valid_ge_0.9']}; mean quality of valid transfers >= 0.9 for "
+            f"{m['objects_quality_valid_ge_0.9']} and >= 90% of direct planning's "
+            f"({_f(m['direct_quality_mean'])} on average) for {m['objects_quality_ge_0.9_direct']}; "
+            "at least 20 grasps returned for "
+            f"{m['objects_returned_ge_20']}.",
             "",
         ]
         for r in rows:
             lines.append(f"![{r['name']} ({method})](hist_{method}_{_slug(r['name'])}.png)")
+        lines.append("")
+    if len(by_method) > 1:
+        names = list(by_method)
+        header = " | ".join(f"P(valid) {m} | q valid {m} | top-1 cat. or kind {m}" for m in names)
+        lines += [
+            "## Side by side",
+            "",
+            f"| object | {header} |",
+            "|---|" + "---|" * (3 * len(names)),
+        ]
+        for i, r0 in enumerate(by_method[names[0]]):
+            cells = []
+            for m in names:
+                r = by_method[m][i]
+                cells += [_f(r["p_valid"], 2), _f(r["quality_valid"]), _f(r["top1_category_or_kind"], 2)]
+            lines.append(f"| {r0['name']} | " + " | ".join(cells) + " |")
         lines.append("")
     seg = {k: v for k, v in report["segmentation"].items() if "iou" in v}
     if seg:
