@@ -16,14 +16,15 @@ from gtp.superquadric import Superquadric
 METHODS = ("paper", "gtp")
 # gtp's transfer: how far (radians) the jaw axis may turn while re-optimising for antipodality, and
 # the rings of directions tried inside that cone.
-_REFINE_CONES = (0.06, 0.14, 0.25)
+_REFINE_CONES = (0.06, 0.14, 0.25, 0.4, 0.6)
 _REFINE_AZIMUTHS = 8
 _MAX_TURN = 0.7
 _BISECTOR_STEPS = 3
 _GOOD_QUALITY = 0.9
 _MAX_SHIFT = 0.005
-_ICP_ITERATIONS = 12
+_ICP_ITERATIONS = 10
 _MAX_ALIGN_POINTS = 400
+_SCREEN_POINTS = 120
 
 
 @dataclass(frozen=True)
@@ -145,31 +146,41 @@ def align_parts(
     tree = cKDTree(dst)
     # Stored part frame, normalised by its scales -> query box laid by a symmetric axis map.
     normalise = np.diag(1.0 / source.scale) @ source.rotation.T  # world -> unit box of the source
+    # The 24 layouts are screened on a coarser sample, both ways (stored onto query and back).
+    src_screen = _subsample(src, _SCREEN_POINTS)
+    dst_screen = _subsample(dst, _SCREEN_POINTS)
+    screen_tree = cKDTree(dst_screen)
+    linears = target.rotation @ np.diag(target.scale) @ _AXIS_MAPS @ normalise  # (24, 3, 3)
+    offsets = target.translation - linears @ source.translation  # (24, 3)
     best: PartAlignment | None = None
-    for axis_map in _AXIS_MAPS:
-        linear = target.rotation @ np.diag(target.scale) @ axis_map @ normalise
-        offset = target.translation - linear @ source.translation
-        mapped = src @ linear.T + offset
-        forward = tree.query(mapped)[0].mean()
-        backward = cKDTree(mapped).query(dst)[0].mean()
+    for linear, offset in zip(linears, offsets, strict=True):
+        mapped = src_screen @ linear.T + offset
+        forward = screen_tree.query(mapped)[0].mean()
+        backward = cKDTree(mapped).query(dst_screen)[0].mean()
         score = 0.5 * (forward + backward)
         if best is None or score < best.residual:
             best = PartAlignment(linear, offset, float(score))
     assert best is not None
     linear, offset = best.linear, best.offset
-    residual = best.residual
+    distance, nearest = tree.query(src @ linear.T + offset)
+    residual = float(distance.mean())
     for _ in range(_ICP_ITERATIONS):
         mapped = src @ linear.T + offset
-        distance, nearest = tree.query(mapped)
         # Trim the worst fifth: parts rarely overlap everywhere.
-        keep = distance <= np.quantile(distance, 0.8)
+        keep = (
+            distance <= np.partition(distance, int(0.8 * (len(distance) - 1)))[int(0.8 * (len(distance) - 1))]
+        )
         rotation, shift = _kabsch(mapped[keep], dst[nearest[keep]])
-        linear, offset = rotation @ linear, rotation @ offset + shift
-        new_residual = float(tree.query(src @ linear.T + offset)[0].mean())
-        if residual - new_residual < 1e-4 * residual:
-            residual = min(residual, new_residual)
+        new_linear, new_offset = rotation @ linear, rotation @ offset + shift
+        new_distance, new_nearest = tree.query(src @ new_linear.T + new_offset)
+        new_residual = float(new_distance.mean())
+        if new_residual >= residual:
             break
+        linear, offset, distance, nearest = new_linear, new_offset, new_distance, new_nearest
+        improved = residual - new_residual
         residual = new_residual
+        if improved < 1e-3 * residual:
+            break
     return PartAlignment(linear, offset, residual)
 
 
