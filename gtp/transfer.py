@@ -22,6 +22,7 @@ _MAX_TURN = 0.7
 _BISECTOR_STEPS = 3
 _GOOD_QUALITY = 0.9
 _MAX_SHIFT = 0.005
+_RESIDUAL_SLACK = 1.5
 _ICP_ITERATIONS = 10
 _MAX_ALIGN_POINTS = 400
 _SCREEN_POINTS = 120
@@ -263,14 +264,22 @@ def _antipodal_from(
 
 
 def _land_refined(
-    caster: RayCaster, centres: np.ndarray, axes: np.ndarray, *, gripper_width: float, mu: float
+    caster: RayCaster,
+    centres: np.ndarray,
+    axes: np.ndarray,
+    *,
+    gripper_width: float,
+    mu: float,
+    slack: float = _MAX_SHIFT,
 ) -> tuple[np.ndarray, Grasps]:
     """(k,) bool valid and k grasps landed from moved centres and axes (see _land_near).
 
     Grasps that find no valid landing from their own centre, or only one below _GOOD_QUALITY, try
-    again from centres moved off the axis by up to _MAX_SHIFT, within the same bounds; the best is kept.
+    again from centres moved off the axis by up to `slack`, within the same bounds; the best is kept.
     """
-    valid, grasps = _land_near(caster, centres, axes, centres, gripper_width=gripper_width, mu=mu)
+    valid, grasps = _land_near(
+        caster, centres, axes, centres, gripper_width=gripper_width, mu=mu, slack=slack
+    )
     retry = np.flatnonzero(~valid | (grasps.quality < _GOOD_QUALITY))
     if len(retry) == 0:
         return valid, grasps
@@ -278,11 +287,11 @@ def _land_refined(
     e1 = np.cross(axes[retry], helper)
     e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
     e2 = np.cross(axes[retry], e1)
-    for radius in (0.5 * _MAX_SHIFT, _MAX_SHIFT):
+    for radius in (0.5 * slack, slack):
         for phi in np.linspace(0, 2 * np.pi, 6, endpoint=False):
             start = centres[retry] + radius * (np.cos(phi) * e1 + np.sin(phi) * e2)
             ok, landed = _land_near(
-                caster, start, axes[retry], centres[retry], gripper_width=gripper_width, mu=mu
+                caster, start, axes[retry], centres[retry], gripper_width=gripper_width, mu=mu, slack=slack
             )
             better = ok & (~valid[retry] | (landed.quality > grasps.quality[retry]))
             if np.any(better):
@@ -312,6 +321,7 @@ def _land_near(
     *,
     gripper_width: float,
     mu: float,
+    slack: float = _MAX_SHIFT,
 ) -> tuple[np.ndarray, Grasps]:
     """(k,) bool valid and k grasps: each moved grasp landed and re-optimised locally for antipodality.
 
@@ -319,7 +329,7 @@ def _land_near(
     centre, the same for axes turned within the refinement cones, and antipodal pairs grown from the
     landed contacts (in along one contact's inward normal to the far side, and once more from there).
     The valid candidate of highest quality is kept if its axis turns at most _MAX_TURN from the moved
-    axis and its centre lies within half its width (plus _MAX_SHIFT) of the moved axis line, the line
+    axis and its centre lies within half its width (plus `slack`) of the moved axis line, the line
     through `anchors` (the moved centres) along `axes`.
     """
     k = len(centres)
@@ -371,7 +381,7 @@ def _land_near(
     offset = 0.5 * (a + b) - np.repeat(anchors, n, axis=0)
     along = np.einsum("md,md->m", offset, np.repeat(axes, n, axis=0))
     off_axis = np.sqrt(np.maximum(np.einsum("md,md->m", offset, offset) - along**2, 0.0))
-    ok &= (turn >= np.cos(_MAX_TURN)) & (off_axis <= 0.5 * width + _MAX_SHIFT)
+    ok &= (turn >= np.cos(_MAX_TURN)) & (off_axis <= 0.5 * width + slack)
     score = np.where(ok, candidates.quality, -1.0).reshape(k, n)
     choice = np.argmax(score, axis=1)
     return score[np.arange(k), choice] > 0, candidates.take(np.arange(k) * n + choice)
@@ -423,7 +433,11 @@ def transfer_grasps(
         length = np.linalg.norm(axis, axis=1)
         usable = length > 0
         axes = axis / np.where(usable, length, 1.0)[:, None]
-        valid, landed = _land_refined(caster, moved.mean(axis=1), axes, gripper_width=gripper_width, mu=mu)
+        # The jaws may move off the moved axis by what the alignment leaves uncertain.
+        slack = max(_MAX_SHIFT, _RESIDUAL_SLACK * alignment.residual)
+        valid, landed = _land_refined(
+            caster, moved.mean(axis=1), axes, gripper_width=gripper_width, mu=mu, slack=slack
+        )
         valid &= usable
         return TransferResult(landed.take(valid), np.flatnonzero(valid), k, int(valid.sum()))
     part_faces = np.asarray(part_faces, dtype=np.int64)
