@@ -120,16 +120,21 @@ def close_jaws(
     return valid, grasps
 
 
+def perpendicular_basis(axes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two (m, 3) unit vector fields that complete (m, 3) unit axes to right-handed orthonormal frames."""
+    helper = np.where(np.abs(axes[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    e1 = np.cross(axes, helper)
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    return e1, np.cross(axes, e1)
+
+
 def _directions_in_cone(axes: np.ndarray, half_angle: float, rng: np.random.Generator) -> np.ndarray:
     """(m, 3) unit directions within half_angle of (m, 3) unit axes, uniform over the cap."""
     m = len(axes)
     cos_t = 1.0 - rng.random(m) * (1.0 - np.cos(half_angle))
     sin_t = np.sqrt(np.maximum(0.0, 1.0 - cos_t**2))
     phi = rng.random(m) * 2 * np.pi
-    helper = np.where(np.abs(axes[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
-    e1 = np.cross(axes, helper)
-    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
-    e2 = np.cross(axes, e1)
+    e1, e2 = perpendicular_basis(axes)
     return cos_t[:, None] * axes + sin_t[:, None] * (np.cos(phi)[:, None] * e1 + np.sin(phi)[:, None] * e2)
 
 

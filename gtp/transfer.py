@@ -9,7 +9,7 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
-from gtp.grasps import DEFAULT_GRIPPER_WIDTH, DEFAULT_MU, Grasps, close_jaws
+from gtp.grasps import DEFAULT_GRIPPER_WIDTH, DEFAULT_MU, Grasps, close_jaws, perpendicular_basis
 from gtp.rays import RayCaster
 from gtp.superquadric import Superquadric
 
@@ -238,10 +238,7 @@ def _bracket(
 
 def _cone_directions(axes: np.ndarray) -> np.ndarray:
     """(k, D, 3) float: each (k, 3) unit axis and rings of directions around it (D = 1 + rings x azimuths)."""
-    helper = np.where(np.abs(axes[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
-    e1 = np.cross(axes, helper)
-    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
-    e2 = np.cross(axes, e1)
+    e1, e2 = perpendicular_basis(axes)
     out = [axes]
     for ring, angle in enumerate(_REFINE_CONES):
         for j in range(_REFINE_AZIMUTHS):
@@ -283,10 +280,7 @@ def _land_refined(
     retry = np.flatnonzero(~valid | (grasps.quality < _GOOD_QUALITY))
     if len(retry) == 0:
         return valid, grasps
-    helper = np.where(np.abs(axes[retry, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
-    e1 = np.cross(axes[retry], helper)
-    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
-    e2 = np.cross(axes[retry], e1)
+    e1, e2 = perpendicular_basis(axes[retry])
     for radius in (0.5 * slack, slack):
         for phi in np.linspace(0, 2 * np.pi, 6, endpoint=False):
             start = centres[retry] + radius * (np.cos(phi) * e1 + np.sin(phi) * e2)
