@@ -78,7 +78,8 @@ def test_transfer_on_an_empty_store_plans_directly(client, capsule_stl) -> None:
         assert grasp["source_part_id"] is None and grasp["source_grasp_id"] is None
 
 
-def test_transfer_carries_stored_grasps_over(client) -> None:
+@pytest.mark.parametrize("method", ["gtp", "paper"])
+def test_transfer_carries_stored_grasps_over(client, method) -> None:
     stored = client.post(
         "/parts",
         files={"mesh": ("long.stl", sm.export(sm.capsule(0.10, 0.02), "stl"))},
@@ -87,7 +88,9 @@ def test_transfer_carries_stored_grasps_over(client) -> None:
     stored_parts = {p["id"] for p in stored["parts"]}
     query = sm.capsule(0.12, 0.022)
     response = client.post(
-        "/transfer", files={"mesh": ("q.stl", sm.export(query, "stl"))}, data={"top_k": 2, "max_grasps": 30}
+        "/transfer",
+        files={"mesh": ("q.stl", sm.export(query, "stl"))},
+        data={"top_k": 2, "max_grasps": 30, "method": method},
     )
     assert response.status_code == 200
     body = response.json()
@@ -97,12 +100,16 @@ def test_transfer_carries_stored_grasps_over(client) -> None:
             assert match["part_id"] in stored_parts
             assert match["object_id"] == stored["object"]["id"]
             assert match["object_name"] == "long capsule"
-            assert 0 <= match["distance"] <= 1
+            # The study's volume difference lies in [0, 1]; gtp's adds size and shape terms.
+            assert 0 <= match["distance"] <= (1 if method == "paper" else 3)
         distances = [m["distance"] for m in part["matches"]]
         assert distances == sorted(distances)
     stats = body["stats"]
     assert stats["attempted"] > 0
     assert 0 <= stats["valid"] <= stats["attempted"]
+    if method == "gtp":
+        # A capsule's grasps carried onto a slightly larger capsule land almost without loss.
+        assert stats["valid"] >= 0.9 * stats["attempted"]
     grasps = body["grasps"]
     assert len(grasps) <= 30
     quality = [g["quality"] for g in grasps]
