@@ -30,6 +30,7 @@ def main() -> int:
     parser.add_argument("--mesh", type=Path, default=DEFAULT_MESH)
     parser.add_argument("--repeat", type=int, default=10)
     parser.add_argument("--database-url", default=None)
+    parser.add_argument("--method", default="gtp", choices=["gtp", "paper"], help="transfer method")
     args = parser.parse_args()
     if not args.mesh.exists():
         print(f"skipped: {args.mesh} is not here (the shared mesh folder is not part of the project)")
@@ -68,10 +69,11 @@ def main() -> int:
         object_id = body["object"]["id"]
 
         latencies, stages = [], []
-        client.post("/transfer", files=files, data={"exclude_object_id": object_id})  # warm-up
+        query = {"exclude_object_id": object_id, "method": args.method}
+        client.post("/transfer", files=files, data=query)  # warm-up
         for _ in range(args.repeat):
             start = time.perf_counter()
-            response = client.post("/transfer", files=files, data={"exclude_object_id": object_id})
+            response = client.post("/transfer", files=files, data=query)
             latencies.append(time.perf_counter() - start)
             if response.status_code != 200:
                 print(f"POST /transfer failed: {response.status_code} {response.text}", file=sys.stderr)
@@ -82,8 +84,8 @@ def main() -> int:
         p50 = statistics.median(latencies)
         p90 = latencies[min(len(latencies) - 1, int(0.9 * len(latencies)))]
         print(
-            f"POST /transfer {args.mesh.name} (own object excluded), {args.repeat} runs: "
-            f"p50 {p50:.2f} s, p90 {p90:.2f} s, max {latencies[-1]:.2f} s"
+            f"POST /transfer {args.mesh.name} (method {args.method}, own object excluded), "
+            f"{args.repeat} runs: p50 {p50:.2f} s, p90 {p90:.2f} s, max {latencies[-1]:.2f} s"
         )
         for stage in stages[0]:
             print(f"  {stage:>9}: median {statistics.median(s[stage] for s in stages):8.1f} ms")
