@@ -108,10 +108,11 @@ def primitive_kind(sq: Superquadric) -> str:
 D2_BINS = 16
 _D2_PAIRS = 3000
 _D2_SEED = 20240612
-# Weights of the size and surface terms beside the volume difference (all three lie in [0, ~1]).
-SIZE_WEIGHT = 0.25
-SURFACE_WEIGHT = 0.5
-PROPORTION_WEIGHT = 0.25
+# Weights of the size, proportion and surface terms beside the volume difference, chosen on the
+# development meshes for top-1 retrieval (same category or primitive kind) and transfer validity.
+SIZE_WEIGHT = 0.05
+SURFACE_WEIGHT = 0.1
+PROPORTION_WEIGHT = 0.05
 # How many parts the Hamming scan shortlists per wanted match before re-ranking.
 SHORTLIST_FACTOR = 4
 
