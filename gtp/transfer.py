@@ -14,8 +14,11 @@ from gtp.rays import RayCaster
 from gtp.superquadric import Superquadric
 
 METHODS = ("paper", "gtp")
-# gtp's transfer: how far (radians) the jaw axis may turn while re-optimising for antipodality, and
-# the rings of directions tried inside that cone.
+# gtp's transfer. Landing: rings of jaw axes tried around the moved axis (radians, each ring with
+# _REFINE_AZIMUTHS directions); the largest turn from the moved axis a landed grasp may take; steps of
+# turning the axis towards the contact normals' bisector; landings below _GOOD_QUALITY (or invalid)
+# retry from centres moved off the axis. How far off the moved axis the jaws may land: _MAX_SHIFT
+# metres, or _RESIDUAL_SLACK times the part alignment's residual when that is larger.
 _REFINE_CONES = (0.06, 0.14, 0.25, 0.4, 0.6)
 _REFINE_AZIMUTHS = 8
 _MAX_TURN = 0.7
@@ -23,6 +26,7 @@ _BISECTOR_STEPS = 3
 _GOOD_QUALITY = 0.9
 _MAX_SHIFT = 0.005
 _RESIDUAL_SLACK = 1.5
+# Part alignment: ICP steps, surface points used (at most), and points used to screen the 24 layouts.
 _ICP_ITERATIONS = 10
 _MAX_ALIGN_POINTS = 400
 _SCREEN_POINTS = 120
