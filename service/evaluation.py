@@ -202,6 +202,7 @@ def evaluate(
         database_url = f"sqlite:///{workdir / 'eval.db'}"
     url = database_url
     upgrade(url)
+    commit = commit_id()  # the code as it is when the run starts
     settings = Settings(database_url=url, seed=seed, grasps_per_part=grasps_per_part)
     service = Service.from_settings(settings)
     started = time.perf_counter()
@@ -322,7 +323,7 @@ def evaluate(
             "methods": methods,
             "objects": [o.name for o in objects],
         },
-        "commit": commit_id(),
+        "commit": commit,
         "date": dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC"),
         "elapsed_s": time.perf_counter() - started,
         "results": [asdict(r) for r in results],
