@@ -324,11 +324,12 @@ def _land_near(
     """(k,) bool valid and k grasps: each moved grasp landed and re-optimised locally for antipodality.
 
     Candidates for each moved grasp (centre, axis): the material stretch its axis crosses nearest the
-    centre, the same for axes turned within the refinement cones, and antipodal pairs grown from the
-    landed contacts (in along one contact's inward normal to the far side, and once more from there).
-    The valid candidate of highest quality is kept if its axis turns at most _MAX_TURN from the moved
-    axis and its centre lies within half its width (plus `slack`) of the moved axis line, the line
-    through `anchors` (the moved centres) along `axes`.
+    centre, the same for axes turned within the refinement cones, antipodal pairs grown from the
+    landed contacts (in along one contact's inward normal to the far side, and once more from there),
+    and axes turned step by step towards the bisector of the landed contacts' normals. The valid
+    candidate of highest quality is kept if its axis turns at most _MAX_TURN from the moved axis and
+    its centre lies within half its width (plus `slack`) of the moved axis line, the line through
+    `anchors` (the moved centres) along `axes`.
     """
     k = len(centres)
     directions = _cone_directions(axes)  # (k, D, 3)
