@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 import trimesh
 
+from gtp.meshio import SUPPORTED_FORMATS
 from service.settings import Settings
 
 # The study's Table 1 (METHOD.md): P(valid), mean quality of all transferred (invalid = 0), of the
@@ -39,7 +40,6 @@ STUDY_TABLE_1: dict[str, tuple[float, float, float, float]] = {
     "screwdriver": (0.42, 0.368, 0.872, 0.963),
 }
 STUDY_NAMES = {"ring torus": "ring 1", "ring band": "ring 2"}
-MESH_SUFFIXES = (".stl", ".obj", ".ply", ".off", ".glb")
 
 
 @dataclass
@@ -124,7 +124,9 @@ def folder_objects(folder: Path, names: Iterable[str] | None = None) -> list[Eva
     wanted = set(names) if names else None
     objects = []
     for path in sorted(folder.iterdir()):
-        if path.suffix.lower() not in MESH_SUFFIXES or (wanted is not None and path.stem not in wanted):
+        if path.suffix.lower()[1:] not in SUPPORTED_FORMATS or (
+            wanted is not None and path.stem not in wanted
+        ):
             continue
         labels_path = folder / "parts" / f"{path.stem}.face_labels.npy"
         labels = labelled = None
