@@ -102,13 +102,14 @@ def commit_id() -> str:
 def catalog_objects(names: Iterable[str] | None = None) -> list[EvalObject]:
     """The demo catalog as uploads (binary PLY), with their ground-truth part labels."""
     from gtp.catalog import demo_catalog
+    from service.usecases import export_ply
 
     wanted = set(names) if names else None
     objects = []
     for item in demo_catalog():
         if wanted is not None and item.name not in wanted:
             continue
-        data = item.mesh.export(file_type="ply", encoding="binary")
+        data = export_ply(item.mesh)
         objects.append(EvalObject(item.name, item.category, data, "ply", item.face_labels, item.mesh))
     return objects
 

@@ -456,7 +456,7 @@ def load_demo(service: Service) -> list[StoredObject]:
 
     stored = []
     for item in demo_catalog():
-        data = _export_ply(item.mesh)
+        data = export_ply(item.mesh)
         loaded = read_mesh(service, data, "ply")
         stored.append(
             store_object(
@@ -473,7 +473,8 @@ def load_demo(service: Service) -> list[StoredObject]:
     return stored
 
 
-def _export_ply(mesh: trimesh.Trimesh) -> bytes:
+def export_ply(mesh: trimesh.Trimesh) -> bytes:
+    """The mesh as binary PLY bytes: what `gtp demo` and `gtp eval` upload for a generated mesh."""
     data = mesh.export(file_type="ply", encoding="binary")
     if not isinstance(data, bytes):
         raise TypeError(f"PLY export gave {type(data).__name__}, expected bytes")
