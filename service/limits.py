@@ -10,7 +10,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from service.errors import PayloadTooLarge
 
 # Room for the multipart envelope and the small form fields around the file itself; the file is
-# checked against the exact limit as it is read (service.api.read_upload).
+# checked against the exact limit as it is read (service.deps.read_upload).
 ENVELOPE_BYTES = 64 * 1024
 
 

@@ -1,0 +1,1 @@
+"""HTTP routes by resource: each module holds one APIRouter; routes parse and render, use-cases work."""
