@@ -104,17 +104,10 @@ def primitive_kind(sq: Superquadric) -> str:
     return f"{proportion}-{('ellipsoid', 'cylinder', 'box')[square]}"
 
 
-# ---- gtp's ranking: volume difference, size and a surface descriptor ------------------------------
+# ---- descriptors beside the occupancy bits: a surface histogram, proportions and size --------------
 D2_BINS = 16
 _D2_PAIRS = 3000
 _D2_SEED = 20240612
-# Weights of the size, proportion and surface terms beside the volume difference, chosen on the
-# development meshes for top-1 retrieval (same category or primitive kind) and transfer validity.
-SIZE_WEIGHT = 0.05
-SURFACE_WEIGHT = 0.1
-PROPORTION_WEIGHT = 0.05
-# How many parts the Hamming scan shortlists per wanted match before re-ranking.
-SHORTLIST_FACTOR = 4
 
 
 def shape_distribution(points: np.ndarray) -> np.ndarray:
@@ -149,28 +142,3 @@ def proportions(sq: Superquadric) -> np.ndarray:
 def part_size(sq: Superquadric) -> float:
     """A part's size: the cube root of its superquadric's volume."""
     return float(sq.volume ** (1.0 / 3.0))
-
-
-def combined_distance(
-    volume_distance: np.ndarray,
-    query: Superquadric,
-    candidates: list[Superquadric],
-    query_d2: np.ndarray,
-    d2: np.ndarray,
-) -> np.ndarray:
-    """(c,) float gtp's part distance: volume difference + size, proportion and surface-shape terms.
-
-    volume_distance : (c,) float the study's distance (occupancy Hamming fraction) to each candidate
-    query, candidates : the query part's and the c candidates' superquadrics
-    query_d2, d2    : (D2_BINS,) and (c, D2_BINS) float shape distributions of their surface samples
-    """
-    sizes = np.array([part_size(c) for c in candidates])
-    size_term = np.abs(np.log(np.maximum(sizes, 1e-12) / max(part_size(query), 1e-12)))
-    shape_term = np.abs(np.stack([proportions(c) for c in candidates]) - proportions(query)).sum(axis=1)
-    surface_term = 0.5 * np.abs(d2 - query_d2[None, :]).sum(axis=1)
-    return (
-        volume_distance
-        + SIZE_WEIGHT * size_term
-        + PROPORTION_WEIGHT * shape_term
-        + SURFACE_WEIGHT * surface_term
-    )

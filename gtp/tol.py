@@ -18,3 +18,5 @@ RAY_OFFSET = 1e-6
 ON_SURFACE = 1e-5
 # Two hits closer than this (relative) along a ray are one surface crossing.
 SAME_HIT = 1e-7
+# Floor of a length, size or norm that is divided by.
+TINY = 1e-12

@@ -2,23 +2,23 @@
 
 from __future__ import annotations
 
-import itertools
 from dataclasses import dataclass
 
 import numpy as np
 import trimesh
-from scipy.spatial import cKDTree
 
+from gtp import tol
 from gtp.grasps import DEFAULT_GRIPPER_WIDTH, DEFAULT_MU, Grasps, close_jaws, perpendicular_basis
 from gtp.rays import RayCaster
+from gtp.registration import PartAlignment, align_parts
 from gtp.superquadric import Superquadric
 
 METHODS = ("paper", "gtp")
 # gtp's transfer. Landing: rings of jaw axes tried around the moved axis (radians, each ring with
 # _REFINE_AZIMUTHS directions); the largest turn from the moved axis a landed grasp may take; steps of
-# turning the axis towards the contact normals' bisector; landings below _GOOD_QUALITY (or invalid)
-# retry from centres moved off the axis. How far off the moved axis the jaws may land: _MAX_SHIFT
-# metres, or _RESIDUAL_SLACK times the part alignment's residual when that is larger.
+# turning the axis towards the contact normals' bisector; landings that are not faithful and at least
+# _GOOD_QUALITY retry from centres moved off the axis. How far off the moved axis the jaws may land:
+# _MAX_SHIFT metres, or _RESIDUAL_SLACK times the part alignment's residual when that is larger.
 _REFINE_CONES = (0.06, 0.14, 0.25, 0.4, 0.6)
 _REFINE_AZIMUTHS = 8
 _MAX_TURN = 0.7
@@ -26,10 +26,12 @@ _BISECTOR_STEPS = 3
 _GOOD_QUALITY = 0.9
 _MAX_SHIFT = 0.005
 _RESIDUAL_SLACK = 1.5
-# Part alignment: ICP steps, surface points used (at most), and points used to screen the 24 layouts.
-_ICP_ITERATIONS = 10
-_MAX_ALIGN_POINTS = 400
-_SCREEN_POINTS = 120
+# Fidelity: a landed grasp is faithful to its stored grasp (mapped through the part alignment) when
+# its jaw axis turned by at most FAITHFUL_TURN_DEG and its centre moved by at most FAITHFUL_SHIFT_M.
+# Beyond that it is a grasp the stored one merely seeded: what was known of the stored grasp (its
+# outcomes, its tags) does not carry over to it.
+FAITHFUL_TURN_DEG = 10.0
+FAITHFUL_SHIFT_M = 0.01
 
 
 @dataclass(frozen=True)
@@ -38,18 +40,47 @@ class TransferResult:
 
     grasps       : Grasps, valid only, in the query mesh's frame
     source_index : (v,) int, for each valid grasp the index of the stored grasp it came from
+    turn_deg     : (v,) float angle between each landed jaw axis and its stored grasp's mapped axis
+    shift_m      : (v,) float distance between each landed centre and its stored grasp's mapped centre
     attempted    : how many stored grasps were carried over
     valid        : how many came out valid (= len(grasps))
     """
 
     grasps: Grasps
     source_index: np.ndarray
+    turn_deg: np.ndarray
+    shift_m: np.ndarray
     attempted: int
     valid: int
 
     @classmethod
     def empty(cls, attempted: int = 0) -> TransferResult:
-        return cls(Grasps.empty(), np.zeros(0, dtype=np.int64), attempted, 0)
+        none = np.zeros(0)
+        return cls(Grasps.empty(), np.zeros(0, dtype=np.int64), none, none, attempted, 0)
+
+    @property
+    def faithful(self) -> np.ndarray:
+        """(v,) bool landed within FAITHFUL_TURN_DEG and FAITHFUL_SHIFT_M of the mapped stored grasp."""
+        return is_faithful(self.turn_deg, self.shift_m)
+
+
+def is_faithful(turn_deg: np.ndarray, shift_m: np.ndarray) -> np.ndarray:
+    """(k,) bool: the fidelity limits hold for (k,) turns in degrees and (k,) shifts in metres."""
+    return (np.asarray(turn_deg) <= FAITHFUL_TURN_DEG) & (np.asarray(shift_m) <= FAITHFUL_SHIFT_M)
+
+
+def fidelity_of(landed: np.ndarray, mapped: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(k,) turn in degrees and (k,) shift in metres of (k, 2, 3) landed contacts from mapped ones.
+
+    The turn is the angle between the two jaw axes, either way round (swapping the jaws is the same
+    grasp); the shift is the distance between the two centres.
+    """
+    a = landed[:, 1] - landed[:, 0]
+    b = mapped[:, 1] - mapped[:, 0]
+    norms = np.maximum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), tol.TINY)
+    cos = np.clip(np.abs(np.einsum("kd,kd->k", a, b)) / norms, 0.0, 1.0)
+    shift = np.linalg.norm(landed.mean(axis=1) - mapped.mean(axis=1), axis=1)
+    return np.degrees(np.arccos(cos)), shift
 
 
 def target_from_source(source: Superquadric, target: Superquadric) -> np.ndarray:
@@ -89,104 +120,6 @@ def cast_line_on_part(
         ends.append((found, contact, face))
     (h1, c1, f1), (h2, c2, f2) = ends
     return h1 & h2, c1, f1, c2, f2
-
-
-def _proper_axis_maps() -> np.ndarray:
-    """(24, 3, 3) float signed permutation matrices of determinant +1: every way to lay one box on another."""
-    maps = []
-    for perm in itertools.permutations(range(3)):
-        for signs in itertools.product((1.0, -1.0), repeat=3):
-            m = np.zeros((3, 3))
-            m[list(perm), range(3)] = signs
-            if np.linalg.det(m) > 0:
-                maps.append(m)
-    return np.stack(maps)
-
-
-_AXIS_MAPS = _proper_axis_maps()
-
-
-@dataclass(frozen=True)
-class PartAlignment:
-    """An affine map from the stored part onto the query part: x -> linear @ x + offset.
-
-    It lays the stored part's superquadric box onto the query part's box (scale-aware, through each
-    part's normalised coordinates), choosing among the box's symmetric layouts the one whose surface
-    points overlay best, then refines it by rigid ICP of the two surface samples.
-    residual : mean distance of the mapped stored points to the query points, query units
-    """
-
-    linear: np.ndarray
-    offset: np.ndarray
-    residual: float
-
-    def apply(self, points: np.ndarray) -> np.ndarray:
-        return points @ self.linear.T + self.offset
-
-
-def _subsample(points: np.ndarray, n: int) -> np.ndarray:
-    if len(points) <= n:
-        return points
-    return points[np.linspace(0, len(points) - 1, n).astype(np.int64)]
-
-
-def _kabsch(source: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Rotation and translation best moving (n, 3) source onto (n, 3) target (least squares)."""
-    cs, ct = source.mean(axis=0), target.mean(axis=0)
-    u, _, vt = np.linalg.svd((source - cs).T @ (target - ct))
-    d = np.sign(np.linalg.det(vt.T @ u.T))
-    rotation = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
-    return rotation, ct - rotation @ cs
-
-
-def align_parts(
-    source: Superquadric, source_points: np.ndarray, target: Superquadric, target_points: np.ndarray
-) -> PartAlignment:
-    """PartAlignment of a stored part onto a query part from their superquadrics and surface samples.
-
-    source_points, target_points : (n_s, 3), (n_t, 3) float surface samples of each part, own frames
-    """
-    src = _subsample(np.asarray(source_points, dtype=np.float64), _MAX_ALIGN_POINTS)
-    dst = _subsample(np.asarray(target_points, dtype=np.float64), _MAX_ALIGN_POINTS)
-    tree = cKDTree(dst)
-    # Stored part frame, normalised by its scales -> query box laid by a symmetric axis map.
-    normalise = np.diag(1.0 / source.scale) @ source.rotation.T  # world -> unit box of the source
-    # The 24 layouts are screened on a coarser sample, both ways (stored onto query and back).
-    src_screen = _subsample(src, _SCREEN_POINTS)
-    dst_screen = _subsample(dst, _SCREEN_POINTS)
-    screen_tree = cKDTree(dst_screen)
-    linears = target.rotation @ np.diag(target.scale) @ _AXIS_MAPS @ normalise  # (24, 3, 3)
-    offsets = target.translation - linears @ source.translation  # (24, 3)
-    best: PartAlignment | None = None
-    for linear, offset in zip(linears, offsets, strict=True):
-        mapped = src_screen @ linear.T + offset
-        forward = screen_tree.query(mapped)[0].mean()
-        backward = cKDTree(mapped).query(dst_screen)[0].mean()
-        score = 0.5 * (forward + backward)
-        if best is None or score < best.residual:
-            best = PartAlignment(linear, offset, float(score))
-    assert best is not None
-    linear, offset = best.linear, best.offset
-    distance, nearest = tree.query(src @ linear.T + offset)
-    residual = float(distance.mean())
-    for _ in range(_ICP_ITERATIONS):
-        mapped = src @ linear.T + offset
-        # Trim the worst fifth: parts rarely overlap everywhere.
-        keep = (
-            distance <= np.partition(distance, int(0.8 * (len(distance) - 1)))[int(0.8 * (len(distance) - 1))]
-        )
-        rotation, shift = _kabsch(mapped[keep], dst[nearest[keep]])
-        new_linear, new_offset = rotation @ linear, rotation @ offset + shift
-        new_distance, new_nearest = tree.query(src @ new_linear.T + new_offset)
-        new_residual = float(new_distance.mean())
-        if new_residual >= residual:
-            break
-        linear, offset, distance, nearest = new_linear, new_offset, new_distance, new_nearest
-        improved = residual - new_residual
-        residual = new_residual
-        if improved < 1e-3 * residual:
-            break
-    return PartAlignment(linear, offset, residual)
 
 
 def _bracket(
@@ -264,72 +197,105 @@ def _antipodal_from(
     return hit & found, far, far_face
 
 
+@dataclass(frozen=True)
+class _Landing:
+    """k landed grasps with how good and how faithful each is.
+
+    score    : (k,) float, -1 where nothing valid landed; faithful landings of _GOOD_QUALITY score in
+               [4, 5] (the closer to the mapped grasp, the higher), other faithful ones in (2, 3] and
+               unfaithful ones in (0, 1] (by quality)
+    grasps   : k Grasps (rows with score -1 are placeholders)
+    turn_deg, shift_m : (k,) float fidelity against the mapped stored grasp
+    """
+
+    score: np.ndarray
+    grasps: Grasps
+    turn_deg: np.ndarray
+    shift_m: np.ndarray
+
+    @property
+    def valid(self) -> np.ndarray:
+        return self.score > 0
+
+    def replaced(self, rows: np.ndarray, new: _Landing, pick: np.ndarray) -> _Landing:
+        """This landing with `rows` taken from the (pick,) rows of another."""
+        g, n = self.grasps, new.grasps
+        contacts, normals = g.contacts.copy(), g.normals.copy()
+        quality, faces = g.quality.copy(), g.faces.copy()
+        contacts[rows], normals[rows], quality[rows], faces[rows] = (
+            n.contacts[pick],
+            n.normals[pick],
+            n.quality[pick],
+            n.faces[pick],
+        )
+        score, turn, shift = self.score.copy(), self.turn_deg.copy(), self.shift_m.copy()
+        score[rows], turn[rows], shift[rows] = new.score[pick], new.turn_deg[pick], new.shift_m[pick]
+        return _Landing(score, Grasps(contacts, normals, quality, faces), turn, shift)
+
+
+def _landing_score(
+    ok: np.ndarray, quality: np.ndarray, turn_deg: np.ndarray, shift_m: np.ndarray
+) -> np.ndarray:
+    """(m,) float the _Landing score of m candidates: faithful and good first, nearest first among them."""
+    faithful = ok & is_faithful(turn_deg, shift_m)
+    deviation = turn_deg / FAITHFUL_TURN_DEG + shift_m / FAITHFUL_SHIFT_M  # in [0, 2] when faithful
+    return np.select(
+        [faithful & (quality >= _GOOD_QUALITY), faithful, ok],
+        [5.0 - 0.5 * deviation, 2.0 + quality, quality],
+        default=-1.0,
+    )
+
+
 def _land_refined(
     caster: RayCaster,
     centres: np.ndarray,
     axes: np.ndarray,
+    on_part: np.ndarray,
     *,
     gripper_width: float,
     mu: float,
     slack: float = _MAX_SHIFT,
-) -> tuple[np.ndarray, Grasps]:
-    """(k,) bool valid and k grasps landed from moved centres and axes (see _land_near).
+) -> _Landing:
+    """The k moved grasps (centres, axes) landed on the part (see _land_near).
 
-    Grasps that find no valid landing from their own centre, or only one below _GOOD_QUALITY, try
-    again from centres moved off the axis by up to `slack`, within the same bounds; the best is kept.
+    Grasps that find no faithful landing of _GOOD_QUALITY from their own centre try again from centres
+    moved off the axis by up to `slack`, within the same bounds; the best scoring landing is kept.
     """
-    valid, grasps = _land_near(
-        caster, centres, axes, centres, gripper_width=gripper_width, mu=mu, slack=slack
+    best = _land_near(
+        caster, centres, axes, centres, on_part, gripper_width=gripper_width, mu=mu, slack=slack
     )
-    retry = np.flatnonzero(~valid | (grasps.quality < _GOOD_QUALITY))
+    retry = np.flatnonzero(best.score < 4.0)
     if len(retry) == 0:
-        return valid, grasps
+        return best
     e1, e2 = perpendicular_basis(axes[retry])
     for radius in (0.5 * slack, slack):
         for phi in np.linspace(0, 2 * np.pi, 6, endpoint=False):
             start = centres[retry] + radius * (np.cos(phi) * e1 + np.sin(phi) * e2)
-            ok, landed = _land_near(
-                caster, start, axes[retry], centres[retry], gripper_width=gripper_width, mu=mu, slack=slack
+            landed = _land_near(
+                caster,
+                start,
+                axes[retry],
+                centres[retry],
+                on_part,
+                gripper_width=gripper_width,
+                mu=mu,
+                slack=slack,
             )
-            better = ok & (~valid[retry] | (landed.quality > grasps.quality[retry]))
+            better = landed.score > best.score[retry]
             if np.any(better):
-                rows = retry[better]
-                valid[rows] = True
-                grasps = _replace_rows(grasps, rows, landed.take(better))
-    return valid, grasps
+                best = best.replaced(retry[better], landed, np.flatnonzero(better))
+    return best
 
 
-def _replace_rows(grasps: Grasps, rows: np.ndarray, new: Grasps) -> Grasps:
-    contacts, normals = grasps.contacts.copy(), grasps.normals.copy()
-    quality, faces = grasps.quality.copy(), grasps.faces.copy()
-    contacts[rows], normals[rows], quality[rows], faces[rows] = (
-        new.contacts,
-        new.normals,
-        new.quality,
-        new.faces,
-    )
-    return Grasps(contacts, normals, quality, faces)
+def _landing_candidates(
+    caster: RayCaster, centres: np.ndarray, axes: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(k, n) candidate contact pairs for k moved grasps: found, c1, f1, c2, f2 (c as (k, n, 3)).
 
-
-def _land_near(
-    caster: RayCaster,
-    centres: np.ndarray,
-    axes: np.ndarray,
-    anchors: np.ndarray,
-    *,
-    gripper_width: float,
-    mu: float,
-    slack: float = _MAX_SHIFT,
-) -> tuple[np.ndarray, Grasps]:
-    """(k,) bool valid and k grasps: each moved grasp landed and re-optimised locally for antipodality.
-
-    Candidates for each moved grasp (centre, axis): the material stretch its axis crosses nearest the
-    centre, the same for axes turned within the refinement cones, antipodal pairs grown from the
-    landed contacts (in along one contact's inward normal to the far side, and once more from there),
-    and axes turned step by step towards the bisector of the landed contacts' normals. The valid
-    candidate of highest quality is kept if its axis turns at most _MAX_TURN from the moved axis and
-    its centre lies within half its width (plus `slack`) of the moved axis line, the line through
-    `anchors` (the moved centres) along `axes`.
+    Candidates: the material stretch the axis crosses nearest the centre, the same for axes turned
+    within the refinement cones, antipodal pairs grown from the landed contacts (in along one
+    contact's inward normal to the far side, and once more from there), and axes turned step by step
+    towards the bisector of the landed contacts' normals.
     """
     k = len(centres)
     directions = _cone_directions(axes)  # (k, D, 3)
@@ -357,13 +323,36 @@ def _land_near(
         bisector = n2 - n1
         length = np.linalg.norm(bisector, axis=1)
         step_ok = found_i & (length > 1e-9)
-        axis_i = np.where(step_ok[:, None], bisector / np.maximum(length, 1e-12)[:, None], axis_i)
+        axis_i = np.where(step_ok[:, None], bisector / np.maximum(length, tol.TINY)[:, None], axis_i)
         found_i, c1_i, f1_i, c2_i, f2_i = _bracket(caster, centres, axis_i)
         found_i &= step_ok
         pairs.append((found_i[:, None], c1_i[:, None], f1_i[:, None], c2_i[:, None], f2_i[:, None]))
     ok_all, c1_all, f1_all, c2_all, f2_all = (
         np.concatenate(parts, axis=1) for parts in zip(*pairs, strict=True)
     )
+    return ok_all, c1_all, f1_all, c2_all, f2_all
+
+
+def _land_near(
+    caster: RayCaster,
+    centres: np.ndarray,
+    axes: np.ndarray,
+    anchors: np.ndarray,
+    on_part: np.ndarray,
+    *,
+    gripper_width: float,
+    mu: float,
+    slack: float = _MAX_SHIFT,
+) -> _Landing:
+    """Each moved grasp landed on the part and re-optimised locally (candidates: _landing_candidates).
+
+    A candidate counts when it is a valid grasp with both contacts on the part's faces (on_part: (f,)
+    bool over the mesh's faces), its axis turns at most _MAX_TURN from the moved axis and its centre
+    lies within half its width (plus `slack`) of the moved axis line, the line through `anchors` (the
+    moved centres) along `axes`. The best scoring one (_landing_score) is kept.
+    """
+    k = len(centres)
+    ok_all, c1_all, f1_all, c2_all, f2_all = _landing_candidates(caster, centres, axes)
     n = ok_all.shape[1]
     flat = ok_all.ravel()
     a = np.where(flat[:, None], c1_all.reshape(-1, 3), 0.0)
@@ -371,19 +360,90 @@ def _land_near(
     fa = np.where(flat, f1_all.ravel(), 0)
     fb = np.where(flat, f2_all.ravel(), 0)
     ok, candidates = close_jaws(caster, a, fa, b, fb, gripper_width=gripper_width, mu=mu)
-    ok &= flat
+    ok &= flat & on_part[fa] & on_part[fb]
     # Stay near the stored grasp: bounded turn of the axis and shift of the centre.
-    width = np.maximum(candidates.width, 1e-12)
+    width = np.maximum(candidates.width, tol.TINY)
     axis = (b - a) / width[:, None]
-    turn = np.einsum("md,md->m", axis, np.repeat(axes, n, axis=0))
+    moved_axes = np.repeat(axes, n, axis=0)
+    turn = np.einsum("md,md->m", axis, moved_axes)
     # Like the study's cast, the jaws may slide along the moved axis; off it they may move little.
     offset = 0.5 * (a + b) - np.repeat(anchors, n, axis=0)
-    along = np.einsum("md,md->m", offset, np.repeat(axes, n, axis=0))
+    along = np.einsum("md,md->m", offset, moved_axes)
     off_axis = np.sqrt(np.maximum(np.einsum("md,md->m", offset, offset) - along**2, 0.0))
     ok &= (turn >= np.cos(_MAX_TURN)) & (off_axis <= 0.5 * width + slack)
-    score = np.where(ok, candidates.quality, -1.0).reshape(k, n)
-    choice = np.argmax(score, axis=1)
-    return score[np.arange(k), choice] > 0, candidates.take(np.arange(k) * n + choice)
+    turn_deg = np.degrees(np.arccos(np.clip(np.abs(turn), 0.0, 1.0)))
+    shift_m = np.linalg.norm(offset, axis=1)
+    score = _landing_score(ok, candidates.quality, turn_deg, shift_m).reshape(k, n)
+    choice = np.arange(k) * n + np.argmax(score, axis=1)
+    return _Landing(score.ravel()[choice], candidates.take(choice), turn_deg[choice], shift_m[choice])
+
+
+def _faces_mask(n_faces: int, part_faces: np.ndarray) -> np.ndarray:
+    mask = np.zeros(n_faces, dtype=bool)
+    mask[np.asarray(part_faces, dtype=np.int64)] = True
+    return mask
+
+
+def _transfer_aligned(
+    alignment: PartAlignment,
+    grasps: Grasps,
+    caster: RayCaster,
+    on_part: np.ndarray,
+    *,
+    gripper_width: float,
+    mu: float,
+) -> TransferResult:
+    """gtp's transfer: move each grasp's centre and axis through the alignment, land it on the part."""
+    k = len(grasps)
+    moved = alignment.apply(grasps.contacts.reshape(-1, 3)).reshape(k, 2, 3)
+    axis = moved[:, 1] - moved[:, 0]
+    length = np.linalg.norm(axis, axis=1)
+    usable = length > 0
+    axes = axis / np.where(usable, length, 1.0)[:, None]
+    # The jaws may move off the moved axis by what the alignment leaves uncertain.
+    slack = max(_MAX_SHIFT, _RESIDUAL_SLACK * alignment.residual)
+    landed = _land_refined(
+        caster, moved.mean(axis=1), axes, on_part, gripper_width=gripper_width, mu=mu, slack=slack
+    )
+    valid = landed.valid & usable
+    return TransferResult(
+        landed.grasps.take(valid),
+        np.flatnonzero(valid),
+        landed.turn_deg[valid],
+        landed.shift_m[valid],
+        k,
+        int(valid.sum()),
+    )
+
+
+def _transfer_by_frames(
+    source: Superquadric,
+    grasps: Grasps,
+    target: Superquadric,
+    caster: RayCaster,
+    part_faces: np.ndarray,
+    *,
+    gripper_width: float,
+    mu: float,
+) -> TransferResult:
+    """The study's transfer: move the contacts between superquadric frames, cast their line on the part."""
+    k = len(grasps)
+    transform = target_from_source(source, target)
+    moved = grasps.contacts @ transform[:3, :3].T + transform[:3, 3]  # (k, 2, 3)
+    axis = moved[:, 1] - moved[:, 0]
+    length = np.linalg.norm(axis, axis=1)
+    usable = length > 0
+    directions = axis / np.where(usable, length, 1.0)[:, None]
+    hit, c1, f1, c2, f2 = cast_line_on_part(caster, moved.mean(axis=1), directions, part_faces)
+    idx = np.flatnonzero(hit & usable)
+    if len(idx) == 0:
+        return TransferResult.empty(k)
+    ok, candidates = close_jaws(
+        caster, c1[idx], f1[idx], c2[idx], f2[idx], gripper_width=gripper_width, mu=mu
+    )
+    result = candidates.take(ok)
+    turn, shift = fidelity_of(result.contacts, moved[idx[ok]])
+    return TransferResult(result, idx[ok], turn, shift, k, int(ok.sum()))
 
 
 def transfer_grasps(
@@ -410,87 +470,27 @@ def transfer_grasps(
                      part; no hit, or a pair that is not a valid grasp on the query mesh, is invalid.
     method "gtp"   : align the parts (scale-aware box layout chosen by surface overlay, refined by ICP of
                      source_points onto target_points, both required), move the grasp's centre and axis,
-                     land the jaws on the material the axis crosses nearest the centre and re-optimise
-                     the axis locally for antipodality; a grasp with no valid landing is invalid.
+                     land the jaws on the part's material the axis crosses nearest the centre, preferring
+                     faithful landings (is_faithful) of good quality, else re-optimising the axis locally
+                     for antipodality; a grasp with no valid landing on the part is invalid.
                      A precomputed `alignment` of the two parts may be passed instead of the samples.
+    Both methods keep only grasps with both contacts on the part's faces, and report each landed
+    grasp's fidelity against the stored grasp as the method moved it.
     """
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
-    k = len(grasps)
-    if k == 0:
+    if len(grasps) == 0:
         return TransferResult.empty()
     caster = caster or RayCaster(mesh)
-    if method == "gtp":
-        if alignment is None:
-            if source_points is None or target_points is None:
-                raise ValueError(
-                    "method 'gtp' needs source_points and target_points (the parts' surface samples)"
-                )
-            alignment = align_parts(source, source_points, target, target_points)
-        moved = alignment.apply(grasps.contacts.reshape(-1, 3)).reshape(k, 2, 3)
-        axis = moved[:, 1] - moved[:, 0]
-        length = np.linalg.norm(axis, axis=1)
-        usable = length > 0
-        axes = axis / np.where(usable, length, 1.0)[:, None]
-        # The jaws may move off the moved axis by what the alignment leaves uncertain.
-        slack = max(_MAX_SHIFT, _RESIDUAL_SLACK * alignment.residual)
-        valid, landed = _land_refined(
-            caster, moved.mean(axis=1), axes, gripper_width=gripper_width, mu=mu, slack=slack
+    if method == "paper":
+        return _transfer_by_frames(
+            source, grasps, target, caster, part_faces, gripper_width=gripper_width, mu=mu
         )
-        valid &= usable
-        return TransferResult(landed.take(valid), np.flatnonzero(valid), k, int(valid.sum()))
-    part_faces = np.asarray(part_faces, dtype=np.int64)
-    transform = target_from_source(source, target)
-    moved = grasps.contacts @ transform[:3, :3].T + transform[:3, 3]  # (k, 2, 3)
-    axis = moved[:, 1] - moved[:, 0]
-    length = np.linalg.norm(axis, axis=1)
-    usable = length > 0
-    directions = axis / np.where(usable, length, 1.0)[:, None]
-    midpoints = moved.mean(axis=1)
-    hit, c1, f1, c2, f2 = cast_line_on_part(caster, midpoints, directions, part_faces)
-    hit &= usable
-    valid = np.zeros(k, dtype=bool)
-    if np.any(hit):
-        idx = np.flatnonzero(hit)
-        ok, candidates = close_jaws(
-            caster, c1[idx], f1[idx], c2[idx], f2[idx], gripper_width=gripper_width, mu=mu
-        )
-        valid[idx[ok]] = True
-        result = candidates.take(ok)
-    else:
-        result = Grasps.empty()
-    source_index = np.flatnonzero(valid)
-    return TransferResult(result, source_index, k, int(valid.sum()))
-
-
-# How many re-ranked candidates are aligned to the query part, and the weight of the alignment
-# residual (relative to the query part's size) beside the similarity distance.
-ALIGN_CANDIDATES = 6
-ALIGNMENT_WEIGHT = 5.0
-
-
-def rank_by_alignment(
-    target: Superquadric,
-    target_points: np.ndarray,
-    sources: list[tuple[Superquadric, np.ndarray]],
-    distances: np.ndarray,
-    top_k: int,
-) -> list[tuple[int, float, PartAlignment]]:
-    """The top_k sources by distance plus how well their surface overlays the query part once aligned.
-
-    sources   : (superquadric, (n_s, 3) surface sample) of each candidate stored part, best first
-    distances : (c,) float their similarity distances
-    Returns (index into sources, score, alignment) best first; only the first ALIGN_CANDIDATES are
-    aligned (the rest keep their order behind them).
-    """
-    from gtp.similarity import part_size
-
-    size = max(part_size(target), 1e-12)
-    scored = []
-    for index, (sq, points) in enumerate(sources[:ALIGN_CANDIDATES]):
-        alignment = align_parts(sq, points, target, target_points)
-        scored.append(
-            (float(distances[index]) + ALIGNMENT_WEIGHT * alignment.residual / size, index, alignment)
-        )
-    scored.sort(key=lambda item: (item[0], item[1]))
-    return [(index, score, alignment) for score, index, alignment in scored[:top_k]]
+    if alignment is None:
+        if source_points is None or target_points is None:
+            raise ValueError(
+                "method 'gtp' needs source_points and target_points (the parts' surface samples)"
+            )
+        alignment = align_parts(source, source_points, target, target_points)
+    on_part = _faces_mask(len(caster.face_normals), part_faces)
+    return _transfer_aligned(alignment, grasps, caster, on_part, gripper_width=gripper_width, mu=mu)

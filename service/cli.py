@@ -174,7 +174,8 @@ def add_ingest_command(subparsers: Subparsers) -> None:
 # ---- transfer -----------------------------------------------------------------------------------
 def _transfer(args: argparse.Namespace) -> int:
     from service.errors import ServiceError
-    from service.usecases import mesh_format, read_mesh, transfer_mesh
+    from service.transfer import transfer_mesh
+    from service.usecases import mesh_format, read_mesh
     from service.views import transfer_view
 
     settings = Settings()

@@ -196,7 +196,8 @@ def evaluate(
     from gtp.similarity import primitive_kind
     from service.store import repositories
     from service.store.migrate import upgrade
-    from service.usecases import Service, read_mesh, store_object, transfer_mesh
+    from service.transfer import transfer_mesh
+    from service.usecases import Service, read_mesh, store_object
 
     workdir.mkdir(parents=True, exist_ok=True)
     if database_url is None:

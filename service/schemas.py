@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from datetime import datetime
+from typing import Literal
 
 from pydantic import BaseModel, Field
 
@@ -99,17 +100,37 @@ class TransferPartOut(SegmentPartOut):
     matches: list[MatchOut]
 
 
+class FidelityOut(BaseModel):
+    turn_deg: float = Field(
+        description="angle between the landed jaw axis and the source grasp's axis mapped through the "
+        "part alignment, degrees"
+    )
+    shift_m: float = Field(description="distance between the landed and the mapped grasp centre, metres")
+
+
 class TransferGraspOut(GraspOut):
-    query_part: int
-    origin: str = Field(description="'transferred' or 'planned'")
+    query_part: int = Field(description="the query part both contacts lie on")
+    origin: Literal["transferred", "adapted", "planned"] = Field(
+        description="'transferred': carried over from source_grasp_id within 10 degrees and 1 cm of it "
+        "as mapped; 'adapted': seeded by source_grasp_id but landed further away, so what was known of "
+        "the source grasp does not apply to it; 'planned': planned on the query part itself"
+    )
     source_part_id: int | None
     source_grasp_id: int | None
+    fidelity: FidelityOut | None = Field(
+        description="how far the grasp moved from its source; null if planned"
+    )
+
+
+class TransferStats(PlanStats):
+    faithful: int = Field(description="valid transferred grasps within the fidelity limits")
+    planned: int = Field(description="grasps planned on the query to top up parts that got too few")
 
 
 class TransferOut(BaseModel):
     parts: list[TransferPartOut]
     grasps: list[TransferGraspOut]
-    stats: PlanStats
+    stats: TransferStats
     watertight: bool
 
 

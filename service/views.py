@@ -8,7 +8,7 @@ import numpy as np
 
 from service.store import repositories
 from service.store.models import ObjectRow, PartRow
-from service.usecases import TransferOutcome
+from service.transfer import ORIGINS, PLANNED, TransferOutcome
 
 
 def superquadric_view(sq: Any) -> dict[str, Any]:
@@ -116,17 +116,27 @@ def transfer_view(outcome: TransferOutcome, watertight: bool) -> dict[str, Any]:
         for p, matches in zip(outcome.segmentation.parts, outcome.matches, strict=True)  # type: ignore[attr-defined]
     ]
     grasps = grasp_views(outcome.grasps)
-    for g, q, t, sp, sg in zip(
+    for g, q, o, sp, sg, turn, shift in zip(
         grasps,
         outcome.query_part.tolist(),
-        outcome.transferred.tolist(),
+        outcome.origin.tolist(),
         outcome.source_part_id.tolist(),
         outcome.source_grasp_id.tolist(),
+        outcome.turn_deg.tolist(),
+        outcome.shift_m.tolist(),
         strict=True,
     ):
+        carried = o != PLANNED
         g["query_part"] = q
-        g["origin"] = "transferred" if t else "planned"
-        g["source_part_id"] = sp if t else None
-        g["source_grasp_id"] = sg if t else None
-    stats = {"attempted": outcome.attempted, "valid": outcome.valid, "timing_ms": outcome.timing_ms}
+        g["origin"] = ORIGINS[o]
+        g["source_part_id"] = sp if carried else None
+        g["source_grasp_id"] = sg if carried else None
+        g["fidelity"] = {"turn_deg": turn, "shift_m": shift} if carried else None
+    stats = {
+        "attempted": outcome.attempted,
+        "valid": outcome.valid,
+        "faithful": outcome.faithful,
+        "planned": int(np.sum(outcome.origin == PLANNED)),
+        "timing_ms": outcome.timing_ms,
+    }
     return {"parts": parts, "grasps": grasps, "stats": stats, "watertight": watertight}

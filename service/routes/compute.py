@@ -6,7 +6,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, Form
 
-from service import usecases, views
+from service import transfer, usecases, views
 from service.deps import FormatField, MeshField, MuField, Svc, WidthField, load_upload
 from service.problems import PROBLEMS
 from service.schemas import PlanOut, SegmentOut, TransferOut
@@ -56,7 +56,7 @@ def post_transfer(
 ) -> dict:
     """Grasps for the mesh carried over from the most similar stored parts."""
     _, loaded = load_upload(svc, mesh, file_format)
-    outcome = usecases.transfer_mesh(
+    outcome = transfer.transfer_mesh(
         svc,
         loaded.mesh,
         top_k=top_k,

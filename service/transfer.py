@@ -1,0 +1,386 @@
+"""The transfer use-case: grasps for a new mesh from the stored parts most similar to its parts.
+
+Read top to bottom: segment the query, shortlist and rank stored parts per query part, carry their
+grasps over, top up parts that got too few with grasps planned on them, and choose what to return.
+`gtp eval` calls `transfer_mesh` on the same code path as POST /transfer.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+import trimesh
+from sqlalchemy.orm import Session
+
+from gtp.grasps import DEFAULT_GRIPPER_WIDTH, DEFAULT_MU, Grasps, assign_grasps, plan_grasps
+from gtp.ranking import SHORTLIST_FACTOR, rank_candidates
+from gtp.rays import RayCaster
+from gtp.registration import PartAlignment
+from gtp.segmentation import Part, Segmentation, segment_mesh
+from gtp.similarity import occupancy_bits, rank_parts
+from gtp.superquadric import Superquadric
+from gtp.transfer import METHODS, transfer_grasps
+from service.errors import InvalidInput
+from service.store import repositories
+from service.usecases import Service
+
+DEFAULT_METHOD = "gtp"
+# Every query part gets at least this many valid grasps, and a response at least
+# min(max_grasps, MIN_GRASPS_PER_RESPONSE): where transfer falls short, grasps planned on the part
+# top it up (origin 'planned', never counted in attempted / valid).
+MIN_GRASPS_PER_PART = 8
+MIN_GRASPS_PER_RESPONSE = 20
+# Origins of a returned grasp: carried over faithfully from a stored grasp; seeded by a stored grasp
+# but landed beyond the fidelity limits (gtp.transfer.is_faithful); planned on the query itself.
+ORIGINS = ("transferred", "adapted", "planned")
+TRANSFERRED, ADAPTED, PLANNED = range(3)
+
+
+@dataclass(frozen=True)
+class Match:
+    """A stored part ranked for a query part.
+
+    distance: 0 for the same normalised solid; the study's volume difference (in [0, 1]) for method
+    'paper', gtp's combined distance (volume difference + size and surface-shape terms + alignment
+    residual relative to the query part's size) for 'gtp'.
+    """
+
+    part_id: int
+    object_id: int
+    object_name: str
+    distance: float
+
+
+@dataclass(frozen=True)
+class TransferOutcome:
+    """Grasps for a query mesh, carried over from stored parts or planned where transfer fell short.
+
+    segmentation    : the query's parts
+    matches         : per query part, its ranked stored parts
+    grasps          : k valid grasps, best quality first (each part's best MIN_GRASPS_PER_PART kept)
+    query_part      : (k,) int query part index of each grasp (both contacts lie on its faces)
+    origin          : (k,) int index into ORIGINS
+    source_part_id  : (k,) int stored part id, -1 for planned grasps
+    source_grasp_id : (k,) int stored grasp id, -1 for planned grasps
+    turn_deg, shift_m : (k,) float fidelity against the source grasp as mapped, NaN for planned grasps
+    attempted       : stored grasps carried over; valid: those that came out valid; faithful: those
+                      valid within the fidelity limits
+    """
+
+    segmentation: Segmentation
+    matches: list[list[Match]]
+    grasps: Grasps
+    query_part: np.ndarray
+    origin: np.ndarray
+    source_part_id: np.ndarray
+    source_grasp_id: np.ndarray
+    turn_deg: np.ndarray
+    shift_m: np.ndarray
+    attempted: int
+    valid: int
+    faithful: int
+    timing_ms: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def transferred(self) -> np.ndarray:
+        """(k,) bool carried over from a stored grasp (faithfully or not)."""
+        return self.origin != PLANNED
+
+
+@dataclass(frozen=True)
+class _StoredPart:
+    superquadric: Superquadric
+    grasps: Grasps
+    grasp_ids: np.ndarray
+    object_id: int
+    object_name: str
+    points: np.ndarray
+
+
+@dataclass(frozen=True)
+class _Ranked:
+    part_id: int
+    distance: float
+    alignment: PartAlignment | None
+
+
+@dataclass(frozen=True)
+class _Found:
+    """A batch of k returned grasps with where each came from."""
+
+    grasps: Grasps
+    query_part: np.ndarray
+    origin: np.ndarray
+    source_part_id: np.ndarray
+    source_grasp_id: np.ndarray
+    turn_deg: np.ndarray
+    shift_m: np.ndarray
+
+    @classmethod
+    def planned(cls, grasps: Grasps, part: int) -> _Found:
+        k = len(grasps)
+        none = np.full(k, -1, dtype=np.int64)
+        nan = np.full(k, np.nan)
+        return cls(grasps, np.full(k, part), np.full(k, PLANNED), none, none, nan, nan)
+
+    @classmethod
+    def concatenate(cls, items: list[_Found]) -> _Found:
+        if not items:
+            empty = np.zeros(0, dtype=np.int64)
+            return cls(Grasps.empty(), empty, empty, empty, empty, np.zeros(0), np.zeros(0))
+        return cls(
+            Grasps.concatenate([f.grasps for f in items]),
+            *(np.concatenate([getattr(f, name) for f in items]) for name in _FOUND_ARRAYS),
+        )
+
+    def take(self, index: np.ndarray) -> _Found:
+        return _Found(self.grasps.take(index), *(getattr(self, name)[index] for name in _FOUND_ARRAYS))
+
+
+_FOUND_ARRAYS = ("query_part", "origin", "source_part_id", "source_grasp_id", "turn_deg", "shift_m")
+
+
+class _Clock:
+    """Milliseconds per named stage, measured back to back."""
+
+    def __init__(self) -> None:
+        self.start = self.last = time.perf_counter()
+        self.ms: dict[str, float] = {}
+
+    def lap(self, stage: str) -> None:
+        now = time.perf_counter()
+        self.ms[stage] = (now - self.last) * 1e3
+        self.last = now
+
+    def total(self) -> dict[str, float]:
+        return {**self.ms, "total": (time.perf_counter() - self.start) * 1e3}
+
+
+def transfer_mesh(
+    service: Service,
+    mesh: trimesh.Trimesh,
+    *,
+    top_k: int = 3,
+    max_grasps: int = 100,
+    gripper_width: float = DEFAULT_GRIPPER_WIDTH,
+    mu: float = DEFAULT_MU,
+    exclude_object_ids: Iterable[int] = (),
+    method: str = DEFAULT_METHOD,
+    seed: int | None = None,
+    min_grasps_per_part: int = MIN_GRASPS_PER_PART,
+) -> TransferOutcome:
+    """Grasps for the mesh from the stored parts most similar to each of its parts.
+
+    A query part left with fewer than min_grasps_per_part valid grasps (nothing matched, or too few
+    landed) is topped up with grasps planned directly on it, as is the response when it would hold
+    fewer than min(max_grasps, MIN_GRASPS_PER_RESPONSE); planned grasps count in neither attempted
+    nor valid.
+    """
+    if method not in METHODS:
+        raise InvalidInput(f"method {method!r} is not known; use one of {', '.join(METHODS)}")
+    seed = service.settings.seed if seed is None else seed
+    clock = _Clock()
+    segmentation = segment_mesh(mesh, seed=seed)
+    clock.lap("segment")
+    excluded = {int(i) for i in exclude_object_ids}
+    with service.db.read() as session:
+        shortlists = _shortlist(service, session, segmentation, top_k, method, excluded)
+        stored = _load_sources(session, {i for s in shortlists for i, _ in s})
+    ranked = _rank(segmentation, shortlists, stored, top_k, method)
+    matches = [
+        [Match(r.part_id, stored[r.part_id].object_id, stored[r.part_id].object_name, r.distance) for r in rs]
+        for rs in ranked
+    ]
+    clock.lap("match")
+    caster = RayCaster(mesh)  # one BVH of the query, shared by every transfer and plan below
+    carried, attempted = _carry_over(
+        mesh, caster, segmentation, ranked, stored, gripper_width=gripper_width, mu=mu, method=method
+    )
+    clock.lap("transfer")
+    wanted = min(max_grasps, MIN_GRASPS_PER_RESPONSE)
+    planned = _top_up(
+        mesh, caster, segmentation, carried, min_grasps_per_part, wanted, gripper_width, mu, seed
+    )
+    clock.lap("plan")
+    found = _select(_Found.concatenate([carried, planned]), max_grasps, min_grasps_per_part)
+    valid = len(carried.grasps)
+    faithful = int(np.sum(carried.origin == TRANSFERRED))
+    return TransferOutcome(
+        segmentation, matches, found.grasps, found.query_part, found.origin, found.source_part_id,
+        found.source_grasp_id, found.turn_deg, found.shift_m, attempted, valid, faithful, clock.total(),
+    )  # fmt: skip
+
+
+def _shortlist(
+    service: Service,
+    session: Session,
+    segmentation: Segmentation,
+    top_k: int,
+    method: str,
+    excluded: set[int],
+) -> list[list[tuple[int, float]]]:
+    """Per query part, the stored (part id, volume difference) nearest by the study's metric.
+
+    gtp's ranking re-orders a shortlist SHORTLIST_FACTOR times longer than the top_k it keeps.
+    """
+    table = service.index.table(session)
+    candidates = np.flatnonzero(~np.isin(table.object_ids, np.array(sorted(excluded), dtype=np.int64)))
+    length = top_k * SHORTLIST_FACTOR if method == "gtp" else top_k
+    shortlists: list[list[tuple[int, float]]] = []
+    for part in segmentation.parts:
+        if len(candidates) == 0:
+            shortlists.append([])
+            continue
+        order, distances = rank_parts(occupancy_bits(part.superquadric), table.bits[candidates], length)
+        ids = table.part_ids[candidates[order]]
+        shortlists.append([(int(i), float(d)) for i, d in zip(ids, distances, strict=True)])
+    return shortlists
+
+
+def _load_sources(session: Session, part_ids: set[int]) -> dict[int, _StoredPart]:
+    """The stored parts with their grasps; a part deleted since the shortlist is simply absent."""
+    stored = {}
+    for part_id, row in repositories.get_parts_with_grasps(session, sorted(part_ids)).items():
+        grasps, grasp_ids = repositories.grasps_of(row)
+        stored[part_id] = _StoredPart(
+            repositories.superquadric_of(row),
+            grasps,
+            grasp_ids,
+            row.object_id,
+            row.object.name,
+            repositories.points_of(row),
+        )
+    return stored
+
+
+def _rank(
+    segmentation: Segmentation,
+    shortlists: list[list[tuple[int, float]]],
+    stored: dict[int, _StoredPart],
+    top_k: int,
+    method: str,
+) -> list[list[_Ranked]]:
+    """Per query part, its top_k stored parts: the shortlist's order ('paper') or gtp's re-rank."""
+    ranked = []
+    for part, shortlist in zip(segmentation.parts, shortlists, strict=True):
+        present = [(i, d) for i, d in shortlist if i in stored]
+        if method != "gtp":
+            ranked.append([_Ranked(i, d, None) for i, d in present])
+            continue
+        chosen = rank_candidates(
+            part.superquadric,
+            part.points,
+            [(stored[i].superquadric, stored[i].points) for i, _ in present],
+            np.array([d for _, d in present]),
+            np.array([i for i, _ in present], dtype=np.int64),
+            top_k,
+        )
+        ranked.append([_Ranked(present[r.index][0], r.score, r.alignment) for r in chosen])
+    return ranked
+
+
+def _carry_over(
+    mesh: trimesh.Trimesh,
+    caster: RayCaster,
+    segmentation: Segmentation,
+    ranked: list[list[_Ranked]],
+    stored: dict[int, _StoredPart],
+    *,
+    gripper_width: float,
+    mu: float,
+    method: str,
+) -> tuple[_Found, int]:
+    """Every matched stored part's grasps carried onto its query part: the valid ones, and how many tried."""
+    found: list[_Found] = []
+    attempted = 0
+    for part, part_ranked in zip(segmentation.parts, ranked, strict=True):
+        if part.n_faces == 0:
+            continue
+        for match in part_ranked:
+            source = stored[match.part_id]
+            if len(source.grasps) == 0:
+                continue
+            carried = transfer_grasps(
+                source.superquadric, source.grasps, part.superquadric, mesh, part.face_indices,
+                gripper_width=gripper_width, mu=mu, method=method, caster=caster,
+                source_points=source.points, target_points=part.points, alignment=match.alignment,
+            )  # fmt: skip
+            attempted += carried.attempted
+            k = len(carried.grasps)
+            if k == 0:
+                continue
+            found.append(
+                _Found(
+                    carried.grasps,
+                    np.full(k, part.index),
+                    np.where(carried.faithful, TRANSFERRED, ADAPTED),
+                    np.full(k, match.part_id),
+                    source.grasp_ids[carried.source_index],
+                    carried.turn_deg,
+                    carried.shift_m,
+                )
+            )
+    return _Found.concatenate(found), attempted
+
+
+def _top_up(
+    mesh: trimesh.Trimesh,
+    caster: RayCaster,
+    segmentation: Segmentation,
+    carried: _Found,
+    per_part: int,
+    wanted: int,
+    gripper_width: float,
+    mu: float,
+    seed: int,
+) -> _Found:
+    """Grasps planned on each query part still short of per_part valid grasps, and on the parts by
+    area while the response would hold fewer than `wanted`; each keeps both contacts on its part."""
+    counts = np.bincount(carried.query_part, minlength=len(segmentation.parts))
+    rng = np.random.default_rng(seed)
+    planned: list[_Found] = []
+    total = int(counts.sum())
+    by_area = sorted(segmentation.parts, key=lambda p: -float(mesh.area_faces[p.face_indices].sum()))
+    for part in by_area:
+        need = max(per_part - int(counts[part.index]), wanted - total, 0)
+        if part.n_faces == 0 or need == 0:
+            continue
+        mine = _plan_on_part(mesh, caster, segmentation, part, need, gripper_width, mu, rng)
+        planned.append(_Found.planned(mine, part.index))
+        total += len(mine)
+    return _Found.concatenate(planned)
+
+
+def _plan_on_part(
+    mesh: trimesh.Trimesh,
+    caster: RayCaster,
+    segmentation: Segmentation,
+    part: Part,
+    n: int,
+    gripper_width: float,
+    mu: float,
+    rng: np.random.Generator,
+) -> Grasps:
+    """Up to n valid grasps planned on the whole mesh with both contacts on the part, best first."""
+    result = plan_grasps(
+        mesh, n, gripper_width=gripper_width, mu=mu, rng=rng, caster=caster, faces=part.face_indices
+    )
+    return result.grasps.take(assign_grasps(result.grasps, segmentation.face_labels) == part.index)
+
+
+def _select(found: _Found, max_grasps: int, per_part: int) -> _Found:
+    """At most max_grasps of the found grasps, best quality first, keeping each part's best per_part."""
+    order = np.argsort(-found.grasps.quality, kind="stable")
+    rank_in_part = np.zeros(len(order), dtype=np.int64)
+    seen: dict[int, int] = {}
+    for position, row in enumerate(order):
+        part = int(found.query_part[row])
+        rank_in_part[position] = seen.get(part, 0)
+        seen[part] = rank_in_part[position] + 1
+    reserved = rank_in_part < per_part
+    # Reserved rows first (each part's best), then the rest; the response is then ordered by quality.
+    chosen = np.concatenate([order[reserved], order[~reserved]])[:max_grasps]
+    return found.take(chosen[np.argsort(-found.grasps.quality[chosen], kind="stable")])
