@@ -27,15 +27,32 @@ SHORTLIST_FACTOR = 4
 # the weight of the alignment residual (relative to the query part's size) beside the distance.
 ALIGN_CANDIDATES = 6
 ALIGNMENT_WEIGHT = 5.0
+# Weight of the share of a candidate's grasps that would not fit the gripper once mapped onto the
+# query part (a much larger or thinner stored part carries grasps the gripper cannot open to).
+FIT_WEIGHT = 0.5
 
 
 @dataclass(frozen=True)
 class RankedPart:
-    """One candidate kept for a query part: its position in the candidate list, score and alignment."""
+    """One candidate kept for a query part.
+
+    index     : its position in the candidate list
+    score     : combined distance + alignment residual + FIT_WEIGHT x (1 - fit_share); lower is better
+    alignment : the stored part laid onto the query part
+    fit_share : share of its grasps whose opening, mapped through the alignment, fits the gripper
+    """
 
     index: int
     score: float
     alignment: PartAlignment
+    fit_share: float = 1.0
+
+
+def fit_share(spans: np.ndarray, linear: np.ndarray, gripper_width: float) -> float:
+    """Share of (g, 3) jaw spans (c2 - c1) whose length once mapped by (3, 3) linear fits the gripper."""
+    if len(spans) == 0:
+        return 1.0
+    return float(np.mean(np.linalg.norm(spans @ linear.T, axis=1) <= gripper_width))
 
 
 def combined_distance(
@@ -69,11 +86,14 @@ def rank_by_alignment(
     sources: list[tuple[Superquadric, np.ndarray]],
     distances: np.ndarray,
     top_k: int,
+    spans: list[np.ndarray] | None = None,
+    gripper_width: float = np.inf,
 ) -> list[RankedPart]:
     """The top_k sources by distance plus how well their surface overlays the query part once aligned.
 
     sources   : (superquadric, (n_s, 3) surface sample) of each candidate stored part, best first
     distances : (c,) float their similarity distances
+    spans     : optional (g_i, 3) float jaw spans of each source's grasps, scored by fit_share
     Returns min(top_k, c) RankedParts, best first. The first max(ALIGN_CANDIDATES, top_k) sources are
     aligned and scored; the rest are never chosen, since at least top_k scored ones stand before them.
     """
@@ -81,8 +101,11 @@ def rank_by_alignment(
     scored = []
     for index, (sq, points) in enumerate(sources[: max(ALIGN_CANDIDATES, top_k)]):
         alignment = align_parts(sq, points, target, target_points)
-        score = float(distances[index]) + ALIGNMENT_WEIGHT * alignment.residual / size
-        scored.append(RankedPart(index, score, alignment))
+        fits = 1.0 if spans is None else fit_share(spans[index], alignment.linear, gripper_width)
+        score = (
+            float(distances[index]) + ALIGNMENT_WEIGHT * alignment.residual / size + FIT_WEIGHT * (1.0 - fits)
+        )
+        scored.append(RankedPart(index, score, alignment, fits))
     scored.sort(key=lambda item: (item.score, item.index))
     return scored[:top_k]
 
@@ -94,11 +117,14 @@ def rank_candidates(
     volume_distance: np.ndarray,
     ids: np.ndarray,
     top_k: int,
+    spans: list[np.ndarray] | None = None,
+    gripper_width: float = np.inf,
 ) -> list[RankedPart]:
     """gtp's top_k of a shortlist, best first; RankedPart.index points into `candidates`.
 
     candidates      : (superquadric, (n_s, 3) surface sample) of each shortlisted stored part
     volume_distance : (c,) float the study's distance to each; ids: (c,) int their ids (tie-break)
+    spans           : optional (g_i, 3) float jaw spans (c2 - c1) of each candidate's grasps
     """
     if not candidates:
         return []
@@ -110,5 +136,13 @@ def rank_candidates(
         np.stack([shape_distribution(points) for _, points in candidates]),
     )
     order = np.lexsort((np.asarray(ids), combined))
-    chosen = rank_by_alignment(query, query_points, [candidates[j] for j in order], combined[order], top_k)
-    return [RankedPart(int(order[r.index]), r.score, r.alignment) for r in chosen]
+    chosen = rank_by_alignment(
+        query,
+        query_points,
+        [candidates[j] for j in order],
+        combined[order],
+        top_k,
+        None if spans is None else [spans[j] for j in order],
+        gripper_width,
+    )
+    return [RankedPart(int(order[r.index]), r.score, r.alignment, r.fit_share) for r in chosen]

@@ -94,6 +94,14 @@ class MatchOut(BaseModel):
     object_id: int
     object_name: str
     distance: float
+    size_ratio: float = Field(
+        description="the stored part's size over the query part's (cube roots of volumes)"
+    )
+    fit_share: float = Field(
+        description="share of the stored part's grasps whose opening fits the gripper once mapped onto "
+        "the query part"
+    )
+    note: str | None = Field(description="why the match is a poor fit (size or gripper), or null")
 
 
 class TransferPartOut(SegmentPartOut):

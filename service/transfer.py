@@ -15,12 +15,13 @@ import numpy as np
 import trimesh
 from sqlalchemy.orm import Session
 
+from gtp import tol
 from gtp.grasps import DEFAULT_GRIPPER_WIDTH, DEFAULT_MU, Grasps, assign_grasps, plan_grasps
-from gtp.ranking import SHORTLIST_FACTOR, rank_candidates
+from gtp.ranking import SHORTLIST_FACTOR, fit_share, rank_candidates
 from gtp.rays import RayCaster
 from gtp.registration import PartAlignment
 from gtp.segmentation import Part, Segmentation, segment_mesh
-from gtp.similarity import occupancy_bits, rank_parts
+from gtp.similarity import occupancy_bits, part_size, rank_parts
 from gtp.superquadric import Superquadric
 from gtp.transfer import METHODS, transfer_grasps
 from service.errors import InvalidInput
@@ -37,6 +38,10 @@ MIN_GRASPS_PER_RESPONSE = 20
 # but landed beyond the fidelity limits (gtp.transfer.is_faithful); planned on the query itself.
 ORIGINS = ("transferred", "adapted", "planned")
 TRANSFERRED, ADAPTED, PLANNED = range(3)
+# A match says so when the stored part is more than SIZE_MISMATCH times larger or smaller than the
+# query part, or fewer than POOR_FIT of its grasps fit the gripper once mapped onto it.
+SIZE_MISMATCH = 2.0
+POOR_FIT = 0.5
 
 
 @dataclass(frozen=True)
@@ -52,6 +57,20 @@ class Match:
     object_id: int
     object_name: str
     distance: float
+    size_ratio: float
+    fit_share: float
+
+    @property
+    def note(self) -> str | None:
+        """A sentence when the stored part is a poor fit for the query part or the gripper."""
+        notes = []
+        if self.size_ratio > SIZE_MISMATCH or self.size_ratio < 1.0 / SIZE_MISMATCH:
+            notes.append(f"the stored part is {self.size_ratio:.2g} times the query part's size")
+        if self.fit_share < POOR_FIT:
+            notes.append(
+                f"only {self.fit_share:.0%} of its grasps fit the gripper once mapped onto the query part"
+            )
+        return "; ".join(notes) or None
 
 
 @dataclass(frozen=True)
@@ -105,6 +124,7 @@ class _Ranked:
     part_id: int
     distance: float
     alignment: PartAlignment | None
+    fit_share: float
 
 
 @dataclass(frozen=True)
@@ -189,10 +209,10 @@ def transfer_mesh(
     with service.db.read() as session:
         shortlists = _shortlist(service, session, segmentation, top_k, method, excluded)
         stored = _load_sources(session, {i for s in shortlists for i, _ in s})
-    ranked = _rank(segmentation, shortlists, stored, top_k, method)
+    ranked = _rank(segmentation, shortlists, stored, top_k, method, gripper_width)
     matches = [
-        [Match(r.part_id, stored[r.part_id].object_id, stored[r.part_id].object_name, r.distance) for r in rs]
-        for rs in ranked
+        [_match_of(part, r, stored[r.part_id]) for r in rs]
+        for part, rs in zip(segmentation.parts, ranked, strict=True)
     ]
     clock.lap("match")
     caster = RayCaster(mesh)  # one BVH of the query, shared by every transfer and plan below
@@ -262,13 +282,14 @@ def _rank(
     stored: dict[int, _StoredPart],
     top_k: int,
     method: str,
+    gripper_width: float,
 ) -> list[list[_Ranked]]:
     """Per query part, its top_k stored parts: the shortlist's order ('paper') or gtp's re-rank."""
     ranked = []
     for part, shortlist in zip(segmentation.parts, shortlists, strict=True):
         present = [(i, d) for i, d in shortlist if i in stored]
         if method != "gtp":
-            ranked.append([_Ranked(i, d, None) for i, d in present])
+            ranked.append([_Ranked(i, d, None, _rigid_fit(stored[i], gripper_width)) for i, d in present])
             continue
         chosen = rank_candidates(
             part.superquadric,
@@ -277,9 +298,27 @@ def _rank(
             np.array([d for _, d in present]),
             np.array([i for i, _ in present], dtype=np.int64),
             top_k,
+            [_spans(stored[i].grasps) for i, _ in present],
+            gripper_width,
         )
-        ranked.append([_Ranked(present[r.index][0], r.score, r.alignment) for r in chosen])
+        ranked.append([_Ranked(present[r.index][0], r.score, r.alignment, r.fit_share) for r in chosen])
     return ranked
+
+
+def _spans(grasps: Grasps) -> np.ndarray:
+    """(g, 3) float c2 - c1 of each grasp."""
+    return grasps.contacts[:, 1] - grasps.contacts[:, 0]
+
+
+def _rigid_fit(source: _StoredPart, gripper_width: float) -> float:
+    return fit_share(_spans(source.grasps), np.eye(3), gripper_width)
+
+
+def _match_of(part: Part, ranked: _Ranked, source: _StoredPart) -> Match:
+    ratio = part_size(source.superquadric) / max(part_size(part.superquadric), tol.TINY)
+    return Match(
+        ranked.part_id, source.object_id, source.object_name, ranked.distance, ratio, ranked.fit_share
+    )
 
 
 def _carry_over(

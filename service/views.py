@@ -109,6 +109,9 @@ def transfer_view(outcome: TransferOutcome, watertight: bool) -> dict[str, Any]:
                     "object_id": m.object_id,
                     "object_name": m.object_name,
                     "distance": m.distance,
+                    "size_ratio": m.size_ratio,
+                    "fit_share": m.fit_share,
+                    "note": m.note,
                 }
                 for m in matches
             ],
