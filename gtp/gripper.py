@@ -65,7 +65,9 @@ class Gripper:
             raise GripperError(f"a gripper must be a JSON object or a preset name, got {type(data).__name__}")
         missing = [k for k in _KEYS if k != "name" and k not in data]
         if missing:
-            raise GripperError(f"the gripper is missing {', '.join(missing)}; expected keys: {', '.join(_KEYS)}")
+            raise GripperError(
+                f"the gripper is missing {', '.join(missing)}; expected keys: {', '.join(_KEYS)}"
+            )
         unknown = sorted(set(data) - set(_KEYS))
         if unknown:
             raise GripperError(f"unknown gripper keys {', '.join(unknown)}; expected: {', '.join(_KEYS)}")
@@ -117,7 +119,9 @@ class Gripper:
                 hi - lo,
             ]
         )
-        centres = np.array([[-x_finger, 0.0, (z_lo + z_hi) / 2], [x_finger, 0.0, (z_lo + z_hi) / 2], (lo + hi) / 2])
+        centres = np.array(
+            [[-x_finger, 0.0, (z_lo + z_hi) / 2], [x_finger, 0.0, (z_lo + z_hi) / 2], (lo + hi) / 2]
+        )
         transforms = np.tile(np.eye(4), (3, 1, 1))
         transforms[:, :3, 3] = centres
         return extents, transforms
@@ -169,7 +173,11 @@ def _validate(g: Gripper) -> None:
             raise GripperError(f"gripper {key} must be positive, got {getattr(g, key)}")
     if len(g.finger_z) != 2 or g.finger_z[0] >= g.finger_z[1]:
         raise GripperError(f"gripper finger_z must be [z_lo, z_hi] with z_lo < z_hi, got {list(g.finger_z)}")
-    if len(g.palm_min) != 3 or len(g.palm_max) != 3 or any(a >= b for a, b in zip(g.palm_min, g.palm_max)):
+    if (
+        len(g.palm_min) != 3
+        or len(g.palm_max) != 3
+        or any(a >= b for a, b in zip(g.palm_min, g.palm_max, strict=True))
+    ):
         raise GripperError("gripper palm_min must be below palm_max on every axis (x, y, z)")
     if not g.finger_z[0] <= g.centre_depth <= g.finger_z[1]:
         raise GripperError(

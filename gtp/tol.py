@@ -18,3 +18,11 @@ RAY_OFFSET = 1e-6
 ON_SURFACE = 1e-5
 # Two hits closer than this (relative) along a ray are one surface crossing.
 SAME_HIT = 1e-7
+
+# Gripper poses: rolls of the hand about the closing axis tried per contact pair, and the margins (metres)
+# of the inflated-box clearance ladder, smallest first.
+ROLLS = 16
+CLEARANCE_LEVELS = (0.002, 0.005, 0.010)
+# Jaws re-closed along a pose land on the planned contacts when within this (relative to the mesh's
+# bounding diagonal) of them.
+JAW_CONTACT = 1e-4

@@ -1,0 +1,204 @@
+"""Gripper poses for contact pairs: rolls about the closing axis, fcl collision checks, jaws closed by rays.
+
+A pose is a (4, 4) mesh_from_gripper transform: the gripper frame (API.md) in the mesh frame. For a
+contact pair the closing axis x runs from c1 to c2 and the grasp centre is their midpoint, so the only
+freedom left is the roll of the hand about x: the approach z turns in the plane normal to x.
+Tilting the approach any other way would move x off the contacts, so rolls are all we search.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import fcl
+import numpy as np
+import trimesh
+
+from gtp import tol
+from gtp.grasps import perpendicular_basis
+from gtp.gripper import Gripper
+from gtp.rays import RayCaster
+
+
+def roll_angles(r: int) -> np.ndarray:
+    """(r,) float roll angles evenly spaced over a full turn, starting at 0."""
+    return np.arange(r) * (2 * np.pi / r)
+
+
+def poses_from_contacts(contacts: np.ndarray, centre_depth: float, rolls: np.ndarray) -> np.ndarray:
+    """(k, r, 4, 4) float mesh_from_gripper poses of k contact pairs at r roll angles.
+
+    contacts : (k, 2, 3) float, jaw 1 then jaw 2; x runs c1 -> c2 and the grasp centre is the midpoint
+    rolls    : (r,) float radians; roll 0 puts the approach along the first perpendicular_basis vector
+    """
+    contacts = np.asanyarray(contacts, dtype=np.float64)
+    rolls = np.asanyarray(rolls, dtype=np.float64)
+    axis = contacts[:, 1] - contacts[:, 0]
+    x = axis / np.maximum(np.linalg.norm(axis, axis=1, keepdims=True), 1e-300)  # (k, 3)
+    e1, e2 = perpendicular_basis(x)
+    z = np.cos(rolls)[None, :, None] * e1[:, None] + np.sin(rolls)[None, :, None] * e2[:, None]  # (k, r, 3)
+    x = np.broadcast_to(x[:, None], z.shape)
+    y = np.cross(z, x)  # y = z x x keeps the frame right-handed
+    centre = contacts.mean(axis=1)[:, None]  # (k, 1, 3)
+    poses = np.zeros((*z.shape[:2], 4, 4))
+    poses[..., :3, 0], poses[..., :3, 1], poses[..., :3, 2] = x, y, z
+    poses[..., :3, 3] = centre - centre_depth * z
+    poses[..., 3, 3] = 1.0
+    return poses
+
+
+def grasp_centres(gripper: Gripper, poses: np.ndarray) -> np.ndarray:
+    """(m, 3) float grasp centres of (m, 4, 4) poses: the flange origin pushed centre_depth along z."""
+    return poses[:, :3, 3] + gripper.centre_depth * poses[:, :3, 2]
+
+
+def to_gripper_frame(poses: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(k, q, 3) float points of (k, q, 3) mesh-frame points in the frames of (k, 4, 4) poses."""
+    rotation, origin = poses[:, :3, :3], poses[:, :3, 3]
+    return np.einsum("kji,kqj->kqi", rotation, points - origin[:, None])
+
+
+class CollisionChecker:
+    """fcl collision queries of gripper boxes against one mesh; build once per mesh and reuse.
+
+    The mesh's BVH is built once. fcl tests box against triangles, so a box wholly inside the material
+    touches none: on a watertight mesh, box centres are also tested for containment.
+    """
+
+    def __init__(self, mesh: trimesh.Trimesh):
+        self.mesh = mesh
+        bvh = fcl.BVHModel()
+        bvh.beginModel(len(mesh.vertices), len(mesh.faces))
+        bvh.addSubModel(np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64))
+        bvh.endModel()
+        self._object = fcl.CollisionObject(bvh, fcl.Transform())
+        self._request = fcl.CollisionRequest()
+        self._watertight = bool(mesh.is_watertight)
+
+    def collides(self, gripper: Gripper, poses: np.ndarray, *, margin: float = 0.0) -> np.ndarray:
+        """(m,) bool: the gripper opened to max_opening, boxes grown by margin on every side, hits the mesh.
+
+        poses : (m, 4, 4) float mesh_from_gripper
+        """
+        poses = np.asanyarray(poses, dtype=np.float64).reshape(-1, 4, 4)
+        extents, gripper_from_box = gripper.collision_geometry()
+        boxes = [fcl.CollisionObject(fcl.Box(*(e + 2 * margin)), fcl.Transform()) for e in extents]
+        world = np.einsum("mij,bjk->mbik", poses, gripper_from_box)  # (m, b, 4, 4) mesh_from_box
+        hit = np.zeros(len(poses), dtype=bool)
+        for i in range(len(poses)):
+            for b, box in enumerate(boxes):
+                box.setTransform(fcl.Transform(world[i, b, :3, :3], world[i, b, :3, 3]))
+                if fcl.collide(box, self._object, self._request, fcl.CollisionResult()):
+                    hit[i] = True
+                    break
+        if self._watertight and not hit.all():
+            free = np.flatnonzero(~hit)
+            centres = world[free][:, :, :3, 3].reshape(-1, 3)  # (f * b, 3)
+            inside = self.mesh.contains(centres).reshape(len(free), -1).any(axis=1)
+            hit[free[inside]] = True
+        return hit
+
+    def clearance(self, gripper: Gripper, poses: np.ndarray, free: np.ndarray | None = None) -> np.ndarray:
+        """(m,) float lower bound on the opened gripper's distance to the mesh, from inflated-box checks.
+
+        The largest margin of tol.CLEARANCE_LEVELS at which boxes grown by it stay collision-free; 0 when
+        only the plain gripper is free; -1 where it collides. free: (m,) bool, known collision-free poses.
+        (fcl's exact distance costs ~1 ms per box on a 16k-face mesh; a collide call ~10 us.)
+        """
+        poses = np.asanyarray(poses, dtype=np.float64).reshape(-1, 4, 4)
+        free = ~self.collides(gripper, poses) if free is None else np.asarray(free, dtype=bool)
+        out = np.where(free, 0.0, -1.0)
+        alive = np.flatnonzero(free)
+        for level in tol.CLEARANCE_LEVELS:
+            if len(alive) == 0:
+                break
+            ok = ~self.collides(gripper, poses[alive], margin=level)
+            out[alive[ok]] = level
+            alive = alive[ok]
+        return out
+
+
+@dataclass(frozen=True)
+class PoseChoice:
+    """The chosen pose of each of k contact pairs.
+
+    pose           : (k, 4, 4) float mesh_from_gripper (the most-clearance free roll; roll 0 if none is free)
+    collision_free : (k,) bool, some roll is free and the contacts lie between the pads
+    clearance      : (k,) float, CollisionChecker.clearance of the chosen pose (-1 when it collides)
+    free_rolls     : (k,) int, how many of the rolls tried were collision-free
+    """
+
+    pose: np.ndarray
+    collision_free: np.ndarray
+    clearance: np.ndarray
+    free_rolls: np.ndarray
+
+    @property
+    def approach(self) -> np.ndarray:
+        """(k, 3) float approach directions: the poses' z axes."""
+        return self.pose[:, :3, 2]
+
+
+def choose_poses(
+    checker: CollisionChecker, gripper: Gripper, contacts: np.ndarray, *, rolls: int = tol.ROLLS
+) -> PoseChoice:
+    """PoseChoice for (k, 2, 3) contact pairs: of r rolls, the free one with the most clearance.
+
+    Ties in the clearance ladder go to the roll farthest (in roll steps) from a colliding roll, so the
+    hand sits in the middle of its free arc, where small pose errors are least likely to collide.
+    """
+    contacts = np.asanyarray(contacts, dtype=np.float64).reshape(-1, 2, 3)
+    k = len(contacts)
+    poses = poses_from_contacts(contacts, gripper.centre_depth, roll_angles(rolls))  # (k, r, 4, 4)
+    flat = poses.reshape(-1, 4, 4)
+    # Both contacts between the pads (checked at roll 0: the pads turn with the roll about x).
+    local = to_gripper_frame(poses[:, 0], contacts)  # (k, 2, 3)
+    width = np.linalg.norm(contacts[:, 1] - contacts[:, 0], axis=1)
+    fits = (width > 0) & gripper.between_pads(local.reshape(-1, 3)).reshape(k, 2).all(axis=1)
+    free = np.zeros((k, rolls), dtype=bool)
+    free[fits] = ~checker.collides(gripper, poses[fits].reshape(-1, 4, 4)).reshape(-1, rolls)
+    flat_clearance = np.full(k * rolls, -1.0)
+    known = np.ones(int(free.sum()), dtype=bool)
+    flat_clearance[free.ravel()] = checker.clearance(gripper, flat[free.ravel()], known)
+    clearance = flat_clearance.reshape(k, rolls)
+    arc = _free_arc(free)
+    levels = np.searchsorted(np.array([0.0, *tol.CLEARANCE_LEVELS]), clearance)  # -1 -> 0, 0 -> 0, ...
+    score = np.where(free, levels * (rolls + 1) + arc, -1)
+    best = np.argmax(score, axis=1)  # first roll wins an exact tie: deterministic
+    pick = np.arange(k)
+    return PoseChoice(
+        poses[pick, best], np.asarray(free.any(axis=1)), clearance[pick, best], free.sum(axis=1)
+    )
+
+
+def _free_arc(free: np.ndarray) -> np.ndarray:
+    """(k, r) int for (k, r) bool free rolls: roll steps to the nearest colliding roll (r if none)."""
+    k, r = free.shape
+    arc = np.where(free, r, 0)
+    for d in range(r // 2, 0, -1):
+        blocked = ~np.roll(free, d, axis=1) | ~np.roll(free, -d, axis=1)
+        arc = np.where(free & blocked, d, arc)
+    return arc
+
+
+def close_on_axes(
+    caster: RayCaster, centres: np.ndarray, axes: np.ndarray, half_opening: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Jaws closed along m lines: (m,) bool closed, (m, 3) c1, (m,) int f1, (m, 3) c2, (m,) int f2.
+
+    Jaw 1 starts at centre - half_opening * axis and moves along +axis, jaw 2 from the other end along
+    -axis; each stops at the first surface it meets. closed: both met a surface within the opening.
+    centres : (m, 3) float grasp centres; axes : (m, 3) float unit closing directions
+    """
+    centres = np.asanyarray(centres, dtype=np.float64)
+    axes = np.asanyarray(axes, dtype=np.float64)
+    m = len(centres)
+    origins = np.concatenate((centres - half_opening * axes, centres + half_opening * axes))
+    directions = np.concatenate((axes, -axes))
+    hit, where, face = caster.first_hits(origins, directions)  # one batch: (2m,)
+    reach = np.where(hit, np.einsum("md,md->m", np.nan_to_num(where) - origins, directions), np.inf)
+    t1, t2 = reach[:m], reach[m:]
+    closed = hit[:m] & hit[m:] & (t1 + t2 <= 2 * half_opening)
+    c1 = np.where(closed[:, None], where[:m], np.nan)
+    c2 = np.where(closed[:, None], where[m:], np.nan)
+    return closed, c1, np.where(closed, face[:m], -1), c2, np.where(closed, face[m:], -1)

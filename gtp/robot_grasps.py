@@ -1,0 +1,235 @@
+"""Robot-ready grasps: planning with collision-free gripper poses and robust quality; scoring given poses."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import trimesh
+
+from gtp import tol
+from gtp.grasps import DEFAULT_MU, Grasps, close_jaws, sample_grasp_candidates
+from gtp.gripper import Gripper, get_gripper
+from gtp.poses import CollisionChecker, choose_poses, close_on_axes, grasp_centres
+from gtp.rays import RayCaster
+from gtp.robust import RobustModel, robust_quality
+
+
+@dataclass(frozen=True)
+class RobotGrasps:
+    """k grasps with the gripper pose that executes each.
+
+    grasps         : Grasps (contacts, normals, quality, faces)
+    pose           : (k, 4, 4) float mesh_from_gripper, x through both contacts, centre at their midpoint
+    clearance      : (k,) float lower bound on the opened gripper's distance to the object (metres)
+    robust_quality : (k,) float in [0, 1]
+    """
+
+    grasps: Grasps
+    pose: np.ndarray
+    clearance: np.ndarray
+    robust_quality: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.grasps)
+
+    @property
+    def approach(self) -> np.ndarray:
+        """(k, 3) float approach directions: the poses' z axes."""
+        return self.pose[:, :3, 2]
+
+    def take(self, index: np.ndarray) -> RobotGrasps:
+        """The grasps at an (s,) int index or a (k,) bool mask."""
+        return RobotGrasps(
+            self.grasps.take(index), self.pose[index], self.clearance[index], self.robust_quality[index]
+        )
+
+
+@dataclass(frozen=True)
+class RobotPlanResult:
+    """Planned robot grasps, best robust quality first, and what happened to the candidates.
+
+    stats: candidates (pairs drawn), antipodal (valid antipodal pairs), checked (antipodal pairs given a
+    pose search), collision_rejected (no collision-free roll), jaw_rejected (closing along the pose meets
+    other material before the planned contacts), kept.
+    """
+
+    grasps: RobotGrasps
+    stats: dict[str, int]
+    timing_ms: dict[str, float] = field(default_factory=dict)
+
+
+def _landed_on_contacts(
+    caster: RayCaster, gripper: Gripper, poses: np.ndarray, contacts: np.ndarray
+) -> np.ndarray:
+    """(k,) bool: jaws closed along each (k, 4, 4) pose meet exactly the planned (k, 2, 3) contacts."""
+    closed, c1, _, c2, _ = close_on_axes(
+        caster, grasp_centres(gripper, poses), poses[:, :3, 0], gripper.max_opening / 2
+    )
+    limit = tol.JAW_CONTACT * caster.scale
+    near1 = np.linalg.norm(np.nan_to_num(c1, nan=np.inf) - contacts[:, 0], axis=1) <= limit
+    near2 = np.linalg.norm(np.nan_to_num(c2, nan=np.inf) - contacts[:, 1], axis=1) <= limit
+    return closed & near1 & near2
+
+
+def plan_robot_grasps(
+    mesh: trimesh.Trimesh,
+    n: int,
+    gripper: Gripper | str | None = None,
+    mu: float = DEFAULT_MU,
+    *,
+    rng: np.random.Generator,
+    caster: RayCaster | None = None,
+    checker: CollisionChecker | None = None,
+    faces: np.ndarray | None = None,
+    model: RobustModel | None = None,
+    rolls: int = tol.ROLLS,
+    max_rounds: int = 6,
+) -> RobotPlanResult:
+    """RobotPlanResult with up to n robust, collision-free grasps on the mesh, best robust quality first.
+
+    Antipodal candidates (gtp.grasps.sample_grasp_candidates) are given a pose search best quality first,
+    in rounds, until 2n have a collision-free pose whose jaws land on their contacts; robust quality ranks
+    those (quality breaks ties). faces: optional subset jaw 1 is drawn from.
+    """
+    gripper = get_gripper(gripper)
+    start = time.perf_counter()
+    caster = caster or RayCaster(mesh)
+    checker = checker or CollisionChecker(mesh)
+    stats = dict.fromkeys(("candidates", "antipodal", "checked", "collision_rejected", "jaw_rejected"), 0)
+    kept: list[tuple[Grasps, np.ndarray, np.ndarray]] = []
+    total, posing = 0, 0.0
+    for _ in range(max_rounds):
+        m = max(8 * n, 256)
+        valid, candidates = sample_grasp_candidates(
+            caster, m, gripper_width=gripper.max_opening, mu=mu, rng=rng, faces=faces
+        )
+        candidates = candidates.take(valid).best_first()
+        stats["candidates"] += m
+        stats["antipodal"] += len(candidates)
+        for chunk in np.array_split(np.arange(len(candidates)), max(1, len(candidates) // max(n, 32))):
+            if total >= 2 * n:
+                break
+            t0 = time.perf_counter()
+            found = candidates.take(chunk)
+            choice = choose_poses(checker, gripper, found.contacts, rolls=rolls)
+            landed = choice.collision_free & _landed_on_contacts(caster, gripper, choice.pose, found.contacts)
+            posing += time.perf_counter() - t0
+            stats["checked"] += len(found)
+            stats["collision_rejected"] += int((~choice.collision_free).sum())
+            stats["jaw_rejected"] += int((choice.collision_free & ~landed).sum())
+            kept.append((found.take(landed), choice.pose[landed], choice.clearance[landed]))
+            total += int(landed.sum())
+        if total >= 2 * n:
+            break
+    grasps = Grasps.concatenate([g for g, _, _ in kept])
+    pose = np.concatenate([p for _, p, _ in kept]) if kept else np.zeros((0, 4, 4))
+    clearance = np.concatenate([c for _, _, c in kept]) if kept else np.zeros(0)
+    t0 = time.perf_counter()
+    robust = robust_quality(caster, gripper, pose, mu, rng, model)
+    robust_s = time.perf_counter() - t0
+    order = np.lexsort((-grasps.quality, -robust))[:n]
+    result = RobotGrasps(grasps, pose, clearance, robust).take(order)
+    stats["kept"] = len(result)
+    done = time.perf_counter()
+    timing = {"poses": posing * 1e3, "robust": robust_s * 1e3, "total": (done - start) * 1e3}
+    return RobotPlanResult(result, stats, timing)
+
+
+@dataclass(frozen=True)
+class PoseEvaluation:
+    """Given gripper poses scored on a mesh, one row per pose in the order given.
+
+    closed         : (k,) bool, both jaws met the surface within the opening (contacts NaN where not)
+    contacts       : (k, 2, 3) float; normals : (k, 2, 3) float; width : (k,) float (0 where not closed)
+    collision_free : (k,) bool, the gripper opened to max_opening at the pose misses the object
+    quality        : (k,) float; robust_quality : (k,) float in [0, 1]
+    valid          : (k,) bool, closed, collision-free, 0 < width <= max_opening, segment through material,
+                     quality > 0 (API.md's valid, v2)
+    """
+
+    pose: np.ndarray
+    closed: np.ndarray
+    contacts: np.ndarray
+    normals: np.ndarray
+    width: np.ndarray
+    collision_free: np.ndarray
+    quality: np.ndarray
+    robust_quality: np.ndarray
+    valid: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.closed)
+
+    def contact_list(self) -> list[np.ndarray | None]:
+        """Per pose, the (2, 3) contacts, or None where the jaws close on nothing."""
+        return [c if ok else None for c, ok in zip(self.contacts, self.closed, strict=True)]
+
+
+class PoseError(ValueError):
+    """Given poses are not rigid transforms; the message names the first bad one."""
+
+
+def _check_poses(poses: np.ndarray) -> None:
+    """Raise PoseError unless every (k, 4, 4) pose is finite, rigid and right-handed."""
+    rotation = poses[:, :3, :3]
+    gram = np.einsum("kji,kjl->kil", rotation, rotation) - np.eye(3)
+    bad = ~np.isfinite(poses).all(axis=(1, 2))
+    bad |= np.abs(np.nan_to_num(gram, nan=np.inf)).max(axis=(1, 2), initial=0.0) > 1e-6
+    bad |= np.nan_to_num(np.linalg.det(rotation)) <= 0
+    bad |= (
+        np.abs(np.nan_to_num(poses[:, 3] - [0.0, 0.0, 0.0, 1.0], nan=np.inf)).max(axis=1, initial=0.0) > 1e-9
+    )
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise PoseError(
+            f"pose {i} is not a rigid transform: its 3x3 block must be a rotation (orthonormal, det +1) "
+            "and its last row 0 0 0 1"
+        )
+
+
+def evaluate_poses(
+    mesh: trimesh.Trimesh,
+    poses: np.ndarray,
+    gripper: Gripper | str | None = None,
+    mu: float = DEFAULT_MU,
+    *,
+    rng: np.random.Generator,
+    caster: RayCaster | None = None,
+    checker: CollisionChecker | None = None,
+    model: RobustModel | None = None,
+) -> PoseEvaluation:
+    """PoseEvaluation of (k, 4, 4) mesh_from_gripper poses: where the jaws close, collision, qualities.
+
+    The jaws start at the max opening and close along the pose's x axis through its grasp centre; each
+    stops at the first surface it meets.
+    """
+    gripper = get_gripper(gripper)
+    poses = np.asanyarray(poses, dtype=np.float64).reshape(-1, 4, 4)
+    _check_poses(poses)
+    caster = caster or RayCaster(mesh)
+    checker = checker or CollisionChecker(mesh)
+    k = len(poses)
+    axes = poses[:, :3, 0] / np.linalg.norm(poses[:, :3, 0], axis=1, keepdims=True)
+    closed, c1, f1, c2, f2 = close_on_axes(
+        caster, grasp_centres(gripper, poses), axes, gripper.max_opening / 2
+    )
+    ok, grasps = close_jaws(
+        caster, np.nan_to_num(c1), np.maximum(f1, 0), np.nan_to_num(c2), np.maximum(f2, 0),
+        gripper_width=gripper.max_opening, mu=mu,
+    )  # fmt: skip
+    collision_free = ~checker.collides(gripper, poses) if k else np.zeros(0, dtype=bool)
+    robust = robust_quality(caster, gripper, poses, mu, rng, model)
+    contacts = np.where(closed[:, None, None], grasps.contacts, np.nan)
+    return PoseEvaluation(
+        pose=poses,
+        closed=closed,
+        contacts=contacts,
+        normals=np.where(closed[:, None, None], grasps.normals, np.nan),
+        width=np.where(closed, grasps.width, 0.0),
+        collision_free=collision_free,
+        quality=np.where(closed, grasps.quality, 0.0),
+        robust_quality=robust,
+        valid=closed & collision_free & ok,
+    )
