@@ -34,10 +34,14 @@ def opened_gripper_hits(mesh: trimesh.Trimesh, gripper: Gripper, pose: np.ndarra
     return False
 
 
-def contacts_between_pads(gripper: Gripper, pose: np.ndarray, contacts: np.ndarray, atol: float = 1e-7) -> bool:
+def contacts_between_pads(
+    gripper: Gripper, pose: np.ndarray, contacts: np.ndarray, atol: float = 1e-7
+) -> bool:
     """True when both (2, 3) contacts lie on the pose's x axis through the grasp centre, between the pads."""
     local = trimesh.transform_points(contacts, np.linalg.inv(pose))
-    on_axis = np.allclose(local[:, 1], 0.0, atol=atol) and np.allclose(local[:, 2], gripper.centre_depth, atol=atol)
+    on_axis = np.allclose(local[:, 1], 0.0, atol=atol) and np.allclose(
+        local[:, 2], gripper.centre_depth, atol=atol
+    )
     inside = bool(np.all(np.abs(local[:, 0]) <= gripper.max_opening / 2 + atol))
     z_lo, z_hi = gripper.finger_z
     pads = z_lo <= gripper.centre_depth <= z_hi and gripper.finger_width > 0

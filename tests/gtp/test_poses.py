@@ -17,7 +17,9 @@ ACROSS_X = np.array([[[-CUBE / 2, 0.0, 0.0], [CUBE / 2, 0.0, 0.0]]])
 
 
 def plate(z_centre: float) -> trimesh.Trimesh:
-    return trimesh.creation.box((0.3, 0.3, 0.005), trimesh.transformations.translation_matrix([0, 0, z_centre]))
+    return trimesh.creation.box(
+        (0.3, 0.3, 0.005), trimesh.transformations.translation_matrix([0, 0, z_centre])
+    )
 
 
 def cube_with(*others: trimesh.Trimesh) -> trimesh.Trimesh:
@@ -35,9 +37,13 @@ def test_pose_x_runs_through_both_contacts_centre_at_midpoint(coords, r):
         return
     poses = poses_from_contacts(contacts, FRANKA.centre_depth, roll_angles(r))[0]  # (r, 4, 4)
     rotation = poses[:, :3, :3]
-    np.testing.assert_allclose(np.einsum("rji,rjk->rik", rotation, rotation), np.tile(np.eye(3), (r, 1, 1)), atol=1e-9)
+    np.testing.assert_allclose(
+        np.einsum("rji,rjk->rik", rotation, rotation), np.tile(np.eye(3), (r, 1, 1)), atol=1e-9
+    )
     np.testing.assert_allclose(np.linalg.det(rotation), 1.0, atol=1e-9)
-    np.testing.assert_allclose(poses[:, :3, 0], np.tile((contacts[0, 1] - contacts[0, 0]) / width, (r, 1)), atol=1e-9)
+    np.testing.assert_allclose(
+        poses[:, :3, 0], np.tile((contacts[0, 1] - contacts[0, 0]) / width, (r, 1)), atol=1e-9
+    )
     centre = poses[:, :3, 3] + FRANKA.centre_depth * poses[:, :3, 2]
     np.testing.assert_allclose(centre, np.tile(contacts[0].mean(axis=0), (r, 1)), atol=1e-12)
     for pose in poses:

@@ -40,7 +40,9 @@ def test_in_unit_interval_and_deterministic_for_a_seed(cube):
 def test_centred_antipodal_grasp_beats_one_near_an_edge(cube):
     _, caster = cube
     poses = np.concatenate([across_x(0.0), across_x(HALF - 0.001)])
-    centred, edge = robust_quality(caster, FRANKA, poses, 0.5, np.random.default_rng(0), RobustModel(n_samples=64))
+    centred, edge = robust_quality(
+        caster, FRANKA, poses, 0.5, np.random.default_rng(0), RobustModel(n_samples=64)
+    )
     assert centred > 0.95
     assert edge < centred - 0.2
 
