@@ -43,6 +43,10 @@ class Superquadric:
                 raise ValueError(f"Superquadric.{name} must be finite")
             value.setflags(write=False)
             object.__setattr__(self, name, value)
+        if np.any(self.shape <= 0):
+            raise ValueError(f"Superquadric.shape exponents must be positive, got {self.shape.tolist()}")
+        if np.any(self.scale <= 0):
+            raise ValueError(f"Superquadric.scale must be positive in every axis, got {self.scale.tolist()}")
 
     # ---- constructors and exports -------------------------------------------------------------
     @classmethod

@@ -18,7 +18,7 @@ from sqlalchemy.exc import IntegrityError
 
 from gtp.meshio import LoadedMesh, MeshError, UnsupportedFormat, load_mesh, normalise_format
 from service.errors import InvalidMesh, NotFound, PayloadTooLarge, UnsupportedMediaType
-from service.ranking import PartIndex
+from service.part_index import PartIndex
 from service.settings import Settings
 from service.store import Database, repositories
 from service.store.models import ObjectRow, PartRow

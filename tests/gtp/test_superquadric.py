@@ -111,3 +111,12 @@ def test_mesh_of_a_superquadric_is_closed_and_has_its_volume():
     mesh = sq.to_mesh(48)
     assert mesh.is_watertight
     assert mesh.volume == pytest.approx(sq.volume, rel=0.02)
+
+
+@pytest.mark.parametrize(
+    ("shape", "scale", "message"),
+    [((-0.5, 1.0), (0.1, 0.1, 0.1), "exponents must be positive"), ((1.0, 1.0), (0.1, 0.0, 0.1), "scale")],
+)
+def test_a_superquadric_without_volume_is_refused(shape, scale, message):
+    with pytest.raises(ValueError, match=message):
+        Superquadric(shape, scale, np.eye(3), np.zeros(3))
