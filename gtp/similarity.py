@@ -59,11 +59,14 @@ def part_distance(a: Superquadric, b: Superquadric) -> float:
     return float(bits_distance(occupancy_bits(a), occupancy_bits(b)))
 
 
-def rank_parts(query_bits: np.ndarray, stored_bits: np.ndarray, top_k: int) -> tuple[np.ndarray, np.ndarray]:
-    """(t,) int indices of the t = min(top_k, N) nearest stored parts and (t,) float their distances.
+def rank_parts(
+    query_bits: np.ndarray, stored_bits: np.ndarray, top_k: int, exclude: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """(t,) int indices of the t = min(top_k, N - excluded) nearest stored parts and (t,) float distances.
 
     query_bits  : (N_BYTES,) uint8
-    stored_bits : (N, N_BYTES) uint8
+    stored_bits : (N, N_BYTES) uint8, scanned in place (never copied)
+    exclude     : optional (N,) bool rows never returned (e.g. the parts of left-out objects)
     Ties are broken by index, so the ranking is deterministic.
     """
     query = np.ascontiguousarray(query_bits, dtype=np.uint8)
@@ -73,12 +76,16 @@ def rank_parts(query_bits: np.ndarray, stored_bits: np.ndarray, top_k: int) -> t
             f"expected query (N_BYTES,) and stored (N, N_BYTES) with N_BYTES={N_BYTES}, "
             f"got {query.shape} and {stored.shape}"
         )
-    n = len(stored)
-    t = min(int(top_k), n)
-    if t <= 0:
-        return np.zeros(0, dtype=np.int64), np.zeros(0)
     # Compare 64 bits at a time.
     counts = np.bitwise_count(stored.view(np.uint64) ^ query.view(np.uint64)).sum(axis=1, dtype=np.int64)
+    allowed = len(stored)
+    if exclude is not None:
+        counts[exclude] = N_POINTS + 1  # beyond any real distance
+        allowed -= int(np.count_nonzero(exclude))
+    n = len(stored)
+    t = min(int(top_k), allowed)
+    if t <= 0:
+        return np.zeros(0, dtype=np.int64), np.zeros(0)
     if t < n:
         candidates = np.argpartition(counts, t - 1)[:t]
         # Include every index tied with the t-th count so tie-breaking by index is exact.

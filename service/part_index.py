@@ -1,4 +1,11 @@
-"""The stored parts' occupancy bits, held in memory for ranking and refreshed when parts change."""
+"""The stored parts' occupancy bits, held in memory for ranking and grown as parts are added.
+
+A lookup asks the database for the largest part id (one index probe, no COUNT) and reads only the
+rows it has not seen. Postgres may commit ids out of order, so each growth re-reads the ids of the
+last RECENT_IDS parts below the largest id it has and adds any it missed. Deletes made here are
+forgotten at once; a part deleted through another replica is forgotten the first time a query finds
+it gone (service.transfer), so a replica ranks at most one query against a stale part.
+"""
 
 from __future__ import annotations
 
@@ -10,31 +17,68 @@ from sqlalchemy.orm import Session
 from service.store import repositories
 from service.store.repositories import OccupancyTable
 
+# How far below the largest loaded id a growth looks again for rows committed late.
+RECENT_IDS = 1000
+
 
 class PartIndex:
-    """Every stored part's ranking key, read once and reloaded when the parts table changes.
-
-    Each lookup compares the table's (count, max id) with the one it loaded: one cheap query, and
-    replicas sharing a Postgres database see each other's writes. A local write also invalidates it.
-    """
+    """Every stored part's ranking key, read once and then grown incrementally."""
 
     def __init__(self, n_bytes: int) -> None:
         self._n_bytes = n_bytes
         self._lock = threading.Lock()
-        self._token: tuple[int, int] | None = None
-        self._table = OccupancyTable(
-            np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros((0, n_bytes), dtype=np.uint8)
-        )
+        self._table = _empty(n_bytes)
+        self._top = 0  # largest part id loaded
 
     def invalidate(self) -> None:
+        """Reload everything at the next lookup."""
         with self._lock:
-            self._token = None
+            self._table, self._top = _empty(self._n_bytes), 0
+
+    def forget(self, part_ids: set[int] | list[int]) -> None:
+        """Drop parts known to be deleted."""
+        if not part_ids:
+            return
+        with self._lock:
+            keep = ~np.isin(self._table.part_ids, np.fromiter(part_ids, dtype=np.int64))
+            if not keep.all():
+                self._table = _take(self._table, keep)
+
+    def forget_object(self, object_id: int) -> None:
+        with self._lock:
+            keep = self._table.object_ids != object_id
+            if not keep.all():
+                self._table = _take(self._table, keep)
 
     def table(self, session: Session) -> OccupancyTable:
-        """The current ranking keys, reloaded from the session's database if parts changed."""
-        token = repositories.parts_token(session)
+        """The current ranking keys, grown by the parts stored since the last lookup."""
+        top = repositories.max_part_id(session)
         with self._lock:
-            if token != self._token:
-                self._table = repositories.load_occupancy(session, self._n_bytes)
-                self._token = token
+            if top > self._top:
+                start = 0 if self._top == 0 else max(0, self._top - RECENT_IDS)
+                known = self._table.part_ids[self._table.part_ids > start]
+                new = repositories.load_occupancy(session, self._n_bytes, after_id=start, skip=known)
+                self._table = _concatenate(self._table, new)
+                self._top = top
             return self._table
+
+
+def _empty(n_bytes: int) -> OccupancyTable:
+    none = np.zeros(0, dtype=np.int64)
+    return OccupancyTable(none, none, np.zeros((0, n_bytes), dtype=np.uint8))
+
+
+def _take(table: OccupancyTable, keep: np.ndarray) -> OccupancyTable:
+    return OccupancyTable(table.part_ids[keep], table.object_ids[keep], table.bits[keep])
+
+
+def _concatenate(a: OccupancyTable, b: OccupancyTable) -> OccupancyTable:
+    if len(b.part_ids) == 0:
+        return a
+    ids = np.concatenate([a.part_ids, b.part_ids])
+    order = np.argsort(ids, kind="stable")  # by id, as a full load gives them
+    return OccupancyTable(
+        ids[order],
+        np.concatenate([a.object_ids, b.object_ids])[order],
+        np.concatenate([a.bits, b.bits])[order],
+    )

@@ -208,7 +208,10 @@ def transfer_mesh(
     excluded = {int(i) for i in exclude_object_ids}
     with service.db.read() as session:
         shortlists = _shortlist(service, session, segmentation, top_k, method, excluded)
-        stored = _load_sources(session, {i for s in shortlists for i, _ in s})
+        wanted = {i for s in shortlists for i, _ in s}
+        stored = _load_sources(session, wanted)
+    # Parts deleted through another replica since the index last grew drop out of it now.
+    service.index.forget(wanted - set(stored))
     ranked = _rank(segmentation, shortlists, stored, top_k, method, gripper_width)
     matches = [
         [_match_of(part, r, stored[r.part_id]) for r in rs]
@@ -247,15 +250,12 @@ def _shortlist(
     gtp's ranking re-orders a shortlist SHORTLIST_FACTOR times longer than the top_k it keeps.
     """
     table = service.index.table(session)
-    candidates = np.flatnonzero(~np.isin(table.object_ids, np.array(sorted(excluded), dtype=np.int64)))
+    left_out = np.isin(table.object_ids, np.array(sorted(excluded), dtype=np.int64))  # (N,) bool
     length = top_k * SHORTLIST_FACTOR if method == "gtp" else top_k
     shortlists: list[list[tuple[int, float]]] = []
     for part in segmentation.parts:
-        if len(candidates) == 0:
-            shortlists.append([])
-            continue
-        order, distances = rank_parts(occupancy_bits(part.superquadric), table.bits[candidates], length)
-        ids = table.part_ids[candidates[order]]
+        order, distances = rank_parts(occupancy_bits(part.superquadric), table.bits, length, left_out)
+        ids = table.part_ids[order]
         shortlists.append([(int(i), float(d)) for i, d in zip(ids, distances, strict=True)])
     return shortlists
 

@@ -164,7 +164,6 @@ def store_object(
         if existing is None:
             raise
         return StoredObject(existing, created=False)
-    service.index.invalidate()
     log.debug("stored object %d %r: %d parts", row.id, name, len(new_parts))
     return StoredObject(row, created=True)
 
@@ -187,7 +186,7 @@ def delete_object(service: Service, object_id: int) -> None:
         deleted = repositories.delete_object(session, object_id)
     if not deleted:
         raise NotFound(f"there is no object {object_id}; GET /objects lists the stored ones")
-    service.index.invalidate()
+    service.index.forget_object(object_id)
 
 
 def list_parts(service: Service, *, limit: int, offset: int, category: str | None) -> list[PartRow]:

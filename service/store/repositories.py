@@ -144,17 +144,23 @@ def get_parts_with_grasps(session: Session, part_ids: Sequence[int]) -> dict[int
     return {row.id: row for row in session.scalars(query)}
 
 
-def parts_token(session: Session) -> tuple[int, int]:
-    """(count, max id) of the parts table: changes whenever parts are added or removed."""
-    count, top = session.execute(sa.select(sa.func.count(PartRow.id), sa.func.max(PartRow.id))).one()
-    return int(count or 0), int(top or 0)
+def max_part_id(session: Session) -> int:
+    """The largest part id stored, 0 when there is none (an index probe, not a scan)."""
+    return int(session.execute(sa.select(sa.func.max(PartRow.id))).scalar() or 0)
 
 
-def load_occupancy(session: Session, n_bytes: int) -> OccupancyTable:
-    """Every part's ranking key, ordered by part id."""
+def load_occupancy(
+    session: Session, n_bytes: int, *, after_id: int = 0, skip: np.ndarray | None = None
+) -> OccupancyTable:
+    """The ranking key of every part with an id above after_id, except those in skip, by part id."""
     rows = session.execute(
-        sa.select(PartRow.id, PartRow.object_id, PartRow.occupancy).order_by(PartRow.id)
+        sa.select(PartRow.id, PartRow.object_id, PartRow.occupancy)
+        .where(PartRow.id > after_id)
+        .order_by(PartRow.id)
     ).all()
+    if skip is not None and len(skip):
+        known = set(skip.tolist())
+        rows = [r for r in rows if r.id not in known]
     bits = np.zeros((len(rows), n_bytes), dtype=np.uint8)
     for i, row in enumerate(rows):
         bits[i] = np.frombuffer(row.occupancy, dtype=np.uint8)
