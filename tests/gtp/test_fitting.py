@@ -4,7 +4,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from gtp.fitting import fit_superquadric
+from gtp import tol
+from gtp.fitting import _Objective, fit_superquadric
+from gtp.superquadric import Superquadric
 
 from .conftest import random_superquadric, volume_iou
 
@@ -68,3 +70,86 @@ def test_a_fit_that_cannot_be_done_is_a_value_not_an_exception():
 def test_wrong_input_shape_says_what_was_expected():
     with pytest.raises(ValueError, match=r"shape \(n, 3\), got \(10, 2\)"):
         fit_superquadric(np.zeros((10, 2)))
+
+
+# ---- the analytic Jacobian -----------------------------------------------------------------------
+def central_differences(objective, x, h=1e-4):
+    """(n, 11) Jacobian of the objective's residuals by central differences, Richardson-extrapolated
+    from steps h and h/2 (truncation error O(h^4), so it resolves the analytic one to ~1e-9)."""
+
+    def once(step):
+        jac = np.empty((objective.points_t.shape[1], len(x)))
+        for j in range(len(x)):
+            up, down = x.copy(), x.copy()
+            up[j] += step
+            down[j] -= step
+            jac[:, j] = (objective.residuals(up) - objective.residuals(down)) / (2 * step)
+        return jac
+
+    return (4 * once(h / 2) - once(h)) / 3
+
+
+def floors_inactive(sq, points):
+    """(n,) bool: the inside-outside function's two inner sums are well above the 1e-12 floor the
+    objective applies (written out from METHOD.md, not taken from gtp)."""
+    e1, e2 = sq.shape
+    q = np.abs(sq.to_part(points)) / sq.scale
+    xy = q[:, 0] ** (2 / e2) + q[:, 1] ** (2 / e2)
+    return (xy > 1e-9) & (xy ** (e2 / e1) + q[:, 2] ** (2 / e1) > 1e-9)
+
+
+exponents = st.one_of(st.sampled_from([tol.EPS_MIN, tol.EPS_MAX]), st.floats(tol.EPS_MIN, tol.EPS_MAX))
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(min_value=0, max_value=2**31 - 1), exponents, exponents)
+def test_analytic_jacobian_matches_central_differences(seed, e1, e2):
+    """At parameters within the fitter's bounds (exponents drawn at and between the ε bounds), the
+    analytic Jacobian of all 11 residual derivatives matches central differences: rtol 1e-5, plus an
+    absolute 1e-7 of the column's largest entry for entries that are nearly zero."""
+    rng = np.random.default_rng(seed)
+    base = Rotation.random(random_state=seed).as_matrix()
+    # Normalised units, as the solver sees them: points within about unit distance of the origin.
+    x = np.concatenate(
+        ([e1, e2], rng.uniform(0.1, 1.2, 3), rng.uniform(-np.pi, np.pi, 3), rng.uniform(-0.3, 0.3, 3))
+    )
+    probe = _Objective(np.zeros((1, 3)), base)
+    sq = Superquadric(x[0:2], x[2:5], probe.rotation(x), x[8:11])
+    near = sq.sample_surface(80, rng)
+    near = sq.translation + (near - sq.translation) * rng.uniform(0.8, 1.25, (80, 1))  # off the surface
+    anywhere = rng.uniform(-1.5, 1.5, (40, 3))
+    points = np.concatenate((near, anywhere))
+    points = points[floors_inactive(sq, points)]
+    assert len(points) >= 20
+    objective = _Objective(points, base)
+    analytic = objective.jacobian(x).copy()
+    numeric = central_differences(objective, x)
+    column = np.abs(numeric).max(axis=0)
+    assert np.all(np.abs(analytic - numeric) <= 1e-5 * np.abs(numeric) + 1e-7 * column), (
+        np.abs(analytic - numeric).max(axis=0) / column
+    )
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="gtp/fitting.py _Objective._evaluate floors A = u + v at 1e-12 before raising it to e2/e1 "
+    "(and F at 1e-12 before raising it to e1): with e2/e1 = 0.1 the floor becomes 1e-12**0.1 = 0.063, "
+    "so surface points near the part's z axis of a square-section solid (1.7% of the surface for "
+    "e = (1, 0.1)) get residuals up to 0.036 instead of 0, and the analytic Jacobian there (built from "
+    "the unfloored u, v over the floored A) is not the derivative of the residual. Work in log space "
+    "(log A = logaddexp of the two log terms) instead of flooring.",
+)
+def test_surface_points_near_the_axis_have_zero_residual_and_a_true_jacobian():
+    sq = Superquadric([1.0, 0.1], [0.3, 0.5, 0.8], np.eye(3), [0, 0, 0])
+    eta = np.repeat(np.linspace(1.40, 1.55, 6), 8)  # near the pole
+    omega = np.tile(np.linspace(-np.pi, np.pi, 8, endpoint=False), 6)
+    points = sq.surface_points_local(eta, omega)
+    assert np.allclose(sq.inside_outside(points), 1.0)
+    x = np.array([1.0, 0.1, 0.3, 0.5, 0.8, 0, 0, 0, 0, 0, 0])
+    objective = _Objective(points, np.eye(3))
+    residuals = objective.residuals(x).copy()
+    analytic = objective.jacobian(x).copy()
+    numeric = central_differences(objective, x)
+    column = np.abs(numeric).max(axis=0)
+    assert np.abs(residuals).max() < 1e-9, "points on the surface are fitted exactly"
+    assert np.all(np.abs(analytic - numeric) <= 1e-5 * np.abs(numeric) + 1e-7 * column)
