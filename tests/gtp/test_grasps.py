@@ -53,15 +53,78 @@ def test_quality_is_one_for_antipodal_and_zero_outside_the_cone():
     assert q[2] == pytest.approx(1 - 0.2 / np.arctan(0.5))
 
 
-@settings(max_examples=50, deadline=None)
-@given(st.integers(0, 2**31 - 1), st.floats(0.05, 2.0))
-def test_quality_lies_in_unit_interval(seed, mu):
+def tilted(axes, angles, rng):
+    """(k, 3) unit vectors at the given (k,) angles from (k, 3) unit axes, about random perpendiculars."""
+    side = np.cross(axes, rng.normal(size=axes.shape))
+    side /= np.linalg.norm(side, axis=1, keepdims=True)
+    return np.cos(angles)[:, None] * axes + np.sin(angles)[:, None] * side
+
+
+def jaw_pairs(rng, k, angle1, angle2):
+    """k grasps whose jaw normals sit at angle1 and angle2 (k,) from their ideal (antipodal) directions."""
+    c1 = rng.normal(size=(k, 3))
+    u = rng.normal(size=(k, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    c2 = c1 + rng.uniform(0.001, 0.2, (k, 1)) * u
+    normals = np.stack((-tilted(u, angle1, rng), tilted(u, angle2, rng)), axis=1)
+    return np.stack((c1, c2), axis=1), normals
+
+
+seeds = st.integers(0, 2**31 - 1)
+frictions = st.floats(0.05, 2.0)
+
+
+@settings(max_examples=30, deadline=None)
+@given(seeds, frictions)
+def test_quality_ignores_rigid_motion_scale_and_which_jaw_is_first(seed, mu):
+    from scipy.spatial.transform import Rotation
+
     rng = np.random.default_rng(seed)
-    contacts = rng.normal(size=(20, 2, 3))
-    normals = rng.normal(size=(20, 2, 3))
-    normals /= np.linalg.norm(normals, axis=2, keepdims=True)
+    cone = np.arctan(mu)
+    contacts, normals = jaw_pairs(rng, 20, rng.uniform(0, 1.5 * cone, 20), rng.uniform(0, 1.5 * cone, 20))
     q = grasp_quality(contacts, normals, mu)
-    assert np.all((q >= 0) & (q <= 1))
+    rotation = Rotation.random(random_state=seed).as_matrix()
+    moved = grasp_quality(contacts @ rotation.T + rng.uniform(-1, 1, 3), normals @ rotation.T, mu)
+    scaled = grasp_quality(3.7 * contacts, normals, mu)
+    swapped = grasp_quality(contacts[:, ::-1], normals[:, ::-1], mu)
+    assert np.allclose(moved, q, atol=1e-7)
+    assert np.allclose(scaled, q, atol=1e-7)
+    assert np.allclose(swapped, q, atol=1e-9)
+
+
+@settings(max_examples=30, deadline=None)
+@given(seeds, frictions)
+def test_quality_falls_with_the_worse_jaws_angle_and_is_zero_outside_the_cone(seed, mu):
+    rng = np.random.default_rng(seed)
+    cone = np.arctan(mu)
+    k = 40
+    angle1 = rng.uniform(0, 0.5 * cone, k)
+    # Jaw 2 at increasing angles, from inside its friction cone to well outside it.
+    angle2 = np.sort(rng.uniform(0, min(2.0 * cone, 0.5 * np.pi), k))
+    c1 = np.zeros((k, 3))
+    u = np.tile([[0.0, 0.0, 1.0]], (k, 1))
+    side = np.tile([[1.0, 0.0, 0.0]], (k, 1))
+    normals = np.stack(
+        (
+            -(np.cos(angle1)[:, None] * u + np.sin(angle1)[:, None] * np.array([[0.0, 1.0, 0.0]])),
+            np.cos(angle2)[:, None] * u + np.sin(angle2)[:, None] * side,
+        ),
+        axis=1,
+    )
+    contacts = np.stack((c1, c1 + 0.05 * u), axis=1)
+    q = grasp_quality(contacts, normals, mu)
+    worst = np.maximum(angle1, angle2)
+    expected = np.clip(1 - worst / cone, 0, 1)
+    assert np.allclose(q, expected, atol=1e-7)
+    # Monotone: among grasps whose jaw 2 is the worse jaw, a larger angle never scores higher.
+    worse = angle2 >= angle1
+    assert np.all(np.diff(q[worse]) <= 1e-12)
+    # Zero exactly when a contact leaves its friction cone, positive while both are inside.
+    assert np.all(q[worst > cone + 1e-9] == 0.0)
+    assert np.all(q[worst < cone - 1e-6] > 0.0)
+    # Either jaw out of its cone is enough.
+    out1 = grasp_quality(*jaw_pairs(rng, k, rng.uniform(1.01, 1.5, k) * cone, np.zeros(k)), mu)
+    assert np.all(out1 == 0.0)
 
 
 @pytest.mark.parametrize("name", ["bottle", "mug", "ring torus", "screwdriver"])
