@@ -3,6 +3,7 @@ import pytest
 import trimesh
 from scipy.spatial.transform import Rotation
 
+from gtp.fitting import fit_superquadric, radial_errors
 from gtp.segmentation import SegmentParams, score_segmentation, segment_mesh
 
 COMPOSITES = ["lightbulb", "screwdriver", "bottle", "mug"]
@@ -56,10 +57,22 @@ def test_moving_the_object_moves_its_parts(catalog):
     assert score_segmentation(seg.face_labels, obj.face_labels)[0] >= 0.8
 
 
-def test_the_studys_settings_still_run(catalog):
+def test_the_studys_settings_cut_the_bottle_but_shatter_the_bulb(catalog, composite_scores):
+    """The study's split-merge (centroid cut, volume-only merge, all pairs) still cuts the bottle into
+    body and neck; on the lightbulb it leaves a dozen pieces where gtp's defaults find bulb and base."""
     study = SegmentParams(split_positions=1, merge_rule="volume", neighbours="all")
-    seg = segment_mesh(catalog["bottle"].mesh, seed=0, params=study)
-    assert len(seg.parts) >= 1 and seg.face_labels.shape == (len(catalog["bottle"].mesh.faces),)
+    bottle = catalog["bottle"]
+    seg = segment_mesh(bottle.mesh, seed=0, params=study)
+    assert seg.face_labels.shape == (len(bottle.mesh.faces),) and len(seg.parts) == 2
+    body, _shoulder, neck = score_segmentation(seg.face_labels, bottle.face_labels)[1]
+    # Measured 0.82 and 0.90; the shoulder goes to either part.
+    assert body >= 0.75 and neck >= 0.85
+    bulb = catalog["lightbulb"]
+    seg = segment_mesh(bulb.mesh, seed=0, params=study)
+    study_score = score_segmentation(seg.face_labels, bulb.face_labels)[0]
+    # Measured: 13 parts and mean IoU 0.53 with the study's settings, 0.98 with the defaults.
+    assert len(seg.parts) > 2
+    assert composite_scores["lightbulb"] >= study_score + 0.3
 
 
 def test_score_matches_parts_one_to_one():
@@ -79,7 +92,18 @@ def test_a_real_screwdriver_splits_into_handle_and_shaft(real_mesh):
     assert score_segmentation(seg.face_labels, truth)[0] >= 0.8
 
 
-def test_a_mesh_in_several_pieces_is_segmented(real_mesh):
+def test_a_mesh_in_several_pieces_is_cut_into_parts_that_fit_better_than_one(real_mesh):
     mesh: trimesh.Trimesh = real_mesh("gz_door_handle")  # 650 faces in 4 pieces, not watertight
     seg = segment_mesh(mesh, seed=0)
-    assert len(seg.parts) >= 1 and len(seg.face_labels) == len(mesh.faces)
+    assert len(seg.face_labels) == len(mesh.faces)
+    assert np.array_equal(
+        np.sort(np.concatenate([p.face_indices for p in seg.parts])), np.arange(len(mesh.faces))
+    )
+    assert len(seg.parts) >= 2 and all(p.n_faces > 0 for p in seg.parts)
+    # Each part's superquadric explains its own points far better than one superquadric explains the
+    # whole handle (measured: parts 0.0005-0.021 of the diagonal, the whole 0.053).
+    whole = fit_superquadric(np.concatenate([p.points for p in seg.parts])[::5]).error
+    errors = np.array([radial_errors(p.superquadric, p.points).mean() for p in seg.parts])
+    counts = np.array([len(p.points) for p in seg.parts])
+    assert np.all(errors <= 0.6 * whole), errors / whole
+    assert (errors * counts).sum() / counts.sum() <= 0.4 * whole
