@@ -17,6 +17,30 @@ def on_surface(mesh: trimesh.Trimesh, points: np.ndarray) -> np.ndarray:
     return np.linalg.norm(closest - np.repeat(points, f, axis=0), axis=1).reshape(n, f).min(axis=1)
 
 
+def assert_valid_grasps(mesh: trimesh.Trimesh, grasps: list[dict], gripper_width: float, mu: float) -> None:
+    """Each JSON grasp is valid on the mesh, checked with trimesh alone and the quality formula of the
+    API contract: contacts on the surface, normals those of the faces there, the jaws within the
+    gripper, the segment between them through material, and the reported quality recomputed."""
+    contacts = np.array([g["contacts"] for g in grasps])  # (k, 2, 3)
+    normals = np.array([g["normals"] for g in grasps])  # (k, 2, 3)
+    k = len(grasps)
+    _, distance, faces = trimesh.proximity.closest_point(mesh, contacts.reshape(-1, 3))
+    assert distance.max() < 1e-6 * np.linalg.norm(mesh.extents), "a contact is off the surface"
+    assert np.all(np.einsum("nd,nd->n", normals.reshape(-1, 3), mesh.face_normals[faces]) > 0.99)
+    width = np.linalg.norm(contacts[:, 1] - contacts[:, 0], axis=1)
+    assert np.allclose(width, [g["width"] for g in grasps])
+    assert np.all((width > 0) & (width <= gripper_width + 1e-12))
+    t = np.linspace(0.05, 0.95, 9)
+    along = contacts[:, :1] + t[None, :, None] * (contacts[:, 1:] - contacts[:, :1])  # (k, 9, 3)
+    assert mesh.contains(along.reshape(-1, 3)).reshape(k, 9).all(axis=1).all()
+    u = (contacts[:, 1] - contacts[:, 0]) / width[:, None]
+    a1 = np.arccos(np.clip(np.sum(u * -normals[:, 0], axis=1), -1, 1))
+    a2 = np.arccos(np.clip(np.sum(u * normals[:, 1], axis=1), -1, 1))
+    expected = np.maximum(0, 1 - np.maximum(a1, a2) / np.arctan(mu))
+    assert np.allclose([g["quality"] for g in grasps], expected, atol=1e-9)
+    assert np.all(expected > 0)
+
+
 def test_segment_labels_every_face(client, capsule_stl) -> None:
     response = client.post("/segment", files={"mesh": ("c.stl", capsule_stl)})
     assert response.status_code == 200
@@ -53,10 +77,7 @@ def test_grasps_are_valid_on_the_uploaded_mesh(client) -> None:
     assert quality == sorted(quality, reverse=True)
     contacts = np.array([g["contacts"] for g in grasps])  # (k, 2, 3)
     assert on_surface(mesh, contacts.reshape(-1, 3)).max() < 1e-6
-    widths = np.linalg.norm(contacts[:, 1] - contacts[:, 0], axis=1)
-    assert np.allclose(widths, [g["width"] for g in grasps])
-    assert np.all((widths > 0) & (widths <= 0.05))
-    assert all(0 < q <= 1 for q in quality)
+    assert_valid_grasps(mesh, grasps, 0.05, 0.4)
 
 
 def test_grasps_on_an_open_mesh(client) -> None:
@@ -80,49 +101,91 @@ def test_transfer_on_an_empty_store_plans_directly(client, capsule_stl) -> None:
 
 @pytest.mark.parametrize("method", ["gtp", "paper"])
 def test_transfer_carries_stored_grasps_over(client, method) -> None:
+    from gtp.similarity import part_distance
+    from gtp.superquadric import Superquadric
+
     stored = client.post(
         "/parts",
         files={"mesh": ("long.stl", sm.export(sm.capsule(0.10, 0.02), "stl"))},
         data={"name": "long capsule", "grasps_per_part": 16},
     ).json()
-    stored_parts = {p["id"] for p in stored["parts"]}
+    stored_parts = {p["id"]: client.get(f"/parts/{p['id']}").json() for p in stored["parts"]}
     query = sm.capsule(0.12, 0.022)
-    response = client.post(
-        "/transfer",
-        files={"mesh": ("q.stl", sm.export(query, "stl"))},
-        data={"top_k": 2, "max_grasps": 30, "method": method},
-    )
-    assert response.status_code == 200
-    body = response.json()
+
+    def transfer(max_grasps: int) -> dict:
+        response = client.post(
+            "/transfer",
+            files={"mesh": ("q.stl", sm.export(query, "stl"))},
+            data={"top_k": 2, "max_grasps": max_grasps, "method": method},
+        )
+        assert response.status_code == 200
+        return response.json()
+
+    body = transfer(30)
+    carried = 0
     for part in body["parts"]:
         assert part["matches"], "every query part is matched against the stored parts"
         for match in part["matches"]:
             assert match["part_id"] in stored_parts
             assert match["object_id"] == stored["object"]["id"]
             assert match["object_name"] == "long capsule"
-            # The study's volume difference lies in [0, 1]; gtp's adds size and shape terms.
-            assert 0 <= match["distance"] <= (1 if method == "paper" else 3)
+            carried += len(stored_parts[match["part_id"]]["grasps"])
+            # The study's distance is the volume difference of the two superquadrics, recomputed here
+            # from what the API returns; gtp's adds size, shape and alignment terms to it.
+            volume = part_distance(
+                Superquadric.from_dict(part["superquadric"]),
+                Superquadric.from_dict(stored_parts[match["part_id"]]["superquadric"]),
+            )
+            if method == "paper":
+                assert match["distance"] == pytest.approx(volume, abs=1e-12)
+            else:
+                assert match["distance"] >= volume
         distances = [m["distance"] for m in part["matches"]]
         assert distances == sorted(distances)
     stats = body["stats"]
-    assert stats["attempted"] > 0
-    assert 0 <= stats["valid"] <= stats["attempted"]
+    # Every stored grasp of every match is carried over once.
+    assert stats["attempted"] == carried > 0
     if method == "gtp":
         # A capsule's grasps carried onto a slightly larger capsule land almost without loss.
         assert stats["valid"] >= 0.9 * stats["attempted"]
     grasps = body["grasps"]
-    assert len(grasps) <= 30
+    # Every query part got transferred grasps, so none were planned and all valid ones come back.
+    assert all(g["origin"] == "transferred" for g in grasps)
+    assert len(grasps) == min(30, stats["valid"])
     quality = [g["quality"] for g in grasps]
     assert quality == sorted(quality, reverse=True)
-    transferred = [g for g in grasps if g["origin"] == "transferred"]
-    assert len(transferred) <= stats["valid"]
-    for grasp in transferred:
-        source = client.get(f"/parts/{grasp['source_part_id']}").json()
+    for grasp in grasps:
+        source = stored_parts[grasp["source_part_id"]]
         assert grasp["source_grasp_id"] in {g["id"] for g in source["grasps"]}
-    contacts = np.array([g["contacts"] for g in grasps]).reshape(-1, 3)
-    if len(contacts):
-        assert on_surface(query, contacts).max() < 1e-5
-    assert all(0 < g["width"] <= 0.085 and 0 < g["quality"] <= 1 for g in grasps)
+    assert_valid_grasps(query, grasps, 0.085, 0.5)
+    # A smaller max_grasps returns the best of the same grasps.
+    fewer = transfer(5)["grasps"]
+    assert len(fewer) == min(5, len(grasps))
+    assert [g["contacts"] for g in fewer] == [g["contacts"] for g in grasps[: len(fewer)]]
+
+
+@pytest.mark.parametrize("method", ["gtp", "paper"])
+def test_transfer_ranks_the_similar_stored_part_first(client, method) -> None:
+    capsule = client.post(
+        "/parts",
+        files={"mesh": ("c.stl", sm.export(sm.capsule(0.10, 0.02), "stl"))},
+        data={"name": "capsule", "grasps_per_part": 4},
+    ).json()
+    client.post(
+        "/parts",
+        files={"mesh": ("b.ply", sm.export(sm.box(), "ply"))},
+        data={"name": "box", "grasps_per_part": 4},
+    )
+    body = client.post(
+        "/transfer",
+        files={"mesh": ("q.stl", sm.export(sm.capsule(0.12, 0.022), "stl"))},
+        data={"top_k": 2, "max_grasps": 5, "method": method},
+    ).json()
+    for part in body["parts"]:
+        names = [m["object_name"] for m in part["matches"]]
+        assert names == ["capsule", "box"]
+        assert part["matches"][0]["object_id"] == capsule["object"]["id"]
+        assert part["matches"][0]["distance"] < part["matches"][1]["distance"]
 
 
 def test_transfer_leaves_excluded_objects_out(client, capsule_stl) -> None:
