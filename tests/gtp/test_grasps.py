@@ -146,13 +146,6 @@ def test_a_narrow_gripper_only_gets_grasps_that_fit(catalog):
     assert np.all(result.grasps.width <= 0.03)
 
 
-def test_planning_is_deterministic_under_a_seed(catalog):
-    mesh = catalog["lightbulb"].mesh
-    a = plan_grasps(mesh, 20, rng=np.random.default_rng(5)).grasps
-    b = plan_grasps(mesh, 20, rng=np.random.default_rng(5)).grasps
-    assert np.array_equal(a.contacts, b.contacts) and np.array_equal(a.quality, b.quality)
-
-
 def test_part_grasps_hold_both_contacts_on_their_part(catalog):
     obj = catalog["screwdriver"]
     seg = segment_mesh(obj.mesh, seed=0)

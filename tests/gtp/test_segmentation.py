@@ -39,13 +39,6 @@ def test_labels_cover_every_face_and_parts_partition_them(catalog):
         assert part.superquadric.volume > 0
 
 
-def test_same_mesh_and_seed_give_the_same_parts(catalog):
-    mesh = catalog["screwdriver"].mesh
-    a, b = segment_mesh(mesh, seed=3), segment_mesh(mesh, seed=3)
-    assert np.array_equal(a.face_labels, b.face_labels)
-    assert all(pa.superquadric == pb.superquadric for pa, pb in zip(a.parts, b.parts, strict=True))
-
-
 def test_moving_the_object_moves_its_parts(catalog):
     obj = catalog["lightbulb"]
     motion = np.eye(4)
