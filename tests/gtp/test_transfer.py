@@ -230,7 +230,7 @@ def test_rank_by_alignment_puts_the_querys_own_shape_first():
         "cone": trimesh.creation.cone(radius=0.03, height=0.10, sections=48),
         "annulus": trimesh.creation.annulus(r_min=0.02, r_max=0.04, height=0.02, sections=48),
     }
-    assert len(shapes) == ALIGN_CANDIDATES  # top_k beyond the aligned candidates is the lead's to test
+    assert len(shapes) == ALIGN_CANDIDATES  # every candidate is aligned; top_k stays within them
     query_mesh = trimesh.creation.box(BOX_EXTENTS)
     query_mesh.apply_transform(rigid(7))
     query, query_points = fitted_part(query_mesh, 99)

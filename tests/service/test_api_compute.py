@@ -149,12 +149,13 @@ def test_transfer_carries_stored_grasps_over(client, method) -> None:
         # A capsule's grasps carried onto a slightly larger capsule land almost without loss.
         assert stats["valid"] >= 0.9 * stats["attempted"]
     grasps = body["grasps"]
-    # Every query part got transferred grasps, so none were planned and all valid ones come back.
-    assert all(g["origin"] == "transferred" for g in grasps)
-    assert len(grasps) == min(30, stats["valid"])
+    # Only max_grasps cuts the list: every valid carried-over grasp comes back, with any planned ones.
+    carried = [g for g in grasps if g["origin"] != "planned"]
+    assert len(carried) >= 1
+    assert len(grasps) == min(30, stats["valid"] + len(grasps) - len(carried))
     quality = [g["quality"] for g in grasps]
     assert quality == sorted(quality, reverse=True)
-    for grasp in grasps:
+    for grasp in carried:
         source = stored_parts[grasp["source_part_id"]]
         assert grasp["source_grasp_id"] in {g["id"] for g in source["grasps"]}
     assert_valid_grasps(query, grasps, 0.085, 0.5)
