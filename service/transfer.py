@@ -223,10 +223,11 @@ def transfer_mesh(
         mesh, caster, segmentation, ranked, stored, gripper_width=gripper_width, mu=mu, method=method
     )
     clock.lap("transfer")
-    wanted = min(max_grasps, MIN_GRASPS_PER_RESPONSE)
+    # The top-up does not depend on max_grasps, so fewer asked for is a subset of more asked for.
     planned = _top_up(
-        mesh, caster, segmentation, carried, min_grasps_per_part, wanted, gripper_width, mu, seed
-    )
+        mesh, caster, segmentation, carried, min_grasps_per_part, MIN_GRASPS_PER_RESPONSE,
+        gripper_width, mu, seed,
+    )  # fmt: skip
     clock.lap("plan")
     found = _select(_Found.concatenate([carried, planned]), max_grasps, min_grasps_per_part)
     valid = len(carried.grasps)

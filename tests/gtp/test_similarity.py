@@ -4,12 +4,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
+from gtp.ranking import SIZE_WEIGHT, combined_distance
 from gtp.similarity import (
     D2_BINS,
     N_BYTES,
-    SIZE_WEIGHT,
     bits_distance,
-    combined_distance,
     occupancy_bits,
     part_distance,
     rank_parts,

@@ -5,10 +5,12 @@ from scipy.spatial.transform import Rotation
 
 from gtp.fitting import fit_superquadric
 from gtp.grasps import plan_part_grasps
+from gtp.ranking import ALIGN_CANDIDATES, rank_by_alignment
 from gtp.rays import sample_surface
+from gtp.registration import align_parts
 from gtp.segmentation import segment_mesh
 from gtp.superquadric import Superquadric
-from gtp.transfer import ALIGN_CANDIDATES, align_parts, rank_by_alignment, transfer_grasps
+from gtp.transfer import transfer_grasps
 
 from .test_grasps import independent_check
 
@@ -240,10 +242,10 @@ def test_rank_by_alignment_puts_the_querys_own_shape_first():
         # Equal similarity distances: the alignment alone must find the box, wherever it is listed.
         ranked = rank_by_alignment(query, query_points, sources, np.zeros(len(sources)), 3)
         assert len(ranked) == 3
-        assert order[ranked[0][0]] == "box"
-        scores = [score for _, score, _ in ranked]
+        assert order[ranked[0].index] == "box"
+        scores = [r.score for r in ranked]
         assert scores == sorted(scores)
         # The box's alignment carries its points onto the query's surface.
-        index, _, alignment = ranked[0]
+        index, alignment = ranked[0].index, ranked[0].alignment
         gap = trimesh.proximity.closest_point(query_mesh, alignment.apply(sources[index][1]))[1]
         assert np.median(gap) < 0.002

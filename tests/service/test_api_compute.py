@@ -159,10 +159,10 @@ def test_transfer_carries_stored_grasps_over(client, method) -> None:
         source = stored_parts[grasp["source_part_id"]]
         assert grasp["source_grasp_id"] in {g["id"] for g in source["grasps"]}
     assert_valid_grasps(query, grasps, 0.085, 0.5)
-    # A smaller max_grasps returns the best of the same grasps.
+    # A smaller max_grasps returns some of the same grasps (each part's best are kept first).
     fewer = transfer(5)["grasps"]
     assert len(fewer) == min(5, len(grasps))
-    assert [g["contacts"] for g in fewer] == [g["contacts"] for g in grasps[: len(fewer)]]
+    assert {str(g["contacts"]) for g in fewer} <= {str(g["contacts"]) for g in grasps}
 
 
 @pytest.mark.parametrize("method", ["gtp", "paper"])
