@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -46,102 +47,122 @@ class FitResult:
         return cls(None, float("inf"), float("inf"), False, n_points)
 
 
-def _axis_rotations(angles: np.ndarray) -> tuple[np.ndarray, ...]:
-    a, b, c = angles
-    ca, sa, cb, sb, cc, sc = np.cos(a), np.sin(a), np.cos(b), np.sin(b), np.cos(c), np.sin(c)
-    rx = np.array([[1, 0, 0], [0, ca, -sa], [0, sa, ca]])
-    ry = np.array([[cb, 0, sb], [0, 1, 0], [-sb, 0, cb]])
-    rz = np.array([[cc, -sc, 0], [sc, cc, 0], [0, 0, 1]])
-    drx = np.array([[0, 0, 0], [0, -sa, -ca], [0, ca, -sa]])
-    dry = np.array([[-sb, 0, cb], [0, 0, 0], [-cb, 0, -sb]])
-    drz = np.array([[-sc, -cc, 0], [cc, -sc, 0], [0, 0, 0]])
-    return rx, ry, rz, drx, dry, drz
+# Rotations about x, y and z by an angle t are _ROT_ONE + cos t * _ROT_COS + sin t * _ROT_SIN, each
+# (3, 3, 3) indexed [axis, row, column]; every entry is 0, 1, +-cos or +-sin, so the sums are exact.
+_ROT_ONE = np.zeros((3, 3, 3))
+_ROT_COS = np.zeros((3, 3, 3))
+_ROT_SIN = np.zeros((3, 3, 3))
+for _axis, (_i, _j) in enumerate(((1, 2), (2, 0), (0, 1))):
+    _ROT_ONE[_axis, _axis, _axis] = 1.0
+    _ROT_COS[_axis, _i, _i] = _ROT_COS[_axis, _j, _j] = 1.0
+    _ROT_SIN[_axis, _i, _j], _ROT_SIN[_axis, _j, _i] = -1.0, 1.0
+
+
+def _axis_rotations(angles: np.ndarray, derivatives: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+    """(b, 3, 3, 3) Rx, Ry, Rz of (b, 3) float angles (alpha, beta, gamma), and their derivatives."""
+    cos, sin = np.cos(angles)[:, :, None, None], np.sin(angles)[:, :, None, None]
+    rotations = _ROT_ONE + cos * _ROT_COS + sin * _ROT_SIN
+    return rotations, (cos * _ROT_SIN - sin * _ROT_COS) if derivatives else None
+
+
+def _transposed(m: np.ndarray) -> np.ndarray:
+    """(..., j, i) view of (..., i, j) stacked matrices."""
+    return np.swapaxes(m, -1, -2)
 
 
 class _Objective:
-    """Residuals r_i = (a1 a2 a3)^(1/4) (F_i^e1 - 1) and their Jacobian, sharing one evaluation.
+    """Residuals r_i = (a1 a2 a3)^(1/4) (F_i^e1 - 1) and their Jacobian, for b problems at once.
 
-    Arrays are laid out coordinate-major, (3, n) points and (11, n) Jacobian rows, so every
-    per-coordinate operation runs over contiguous memory.
+    points : (b, n, 3) float normalised points, each problem padded to the longest one
+    base   : (b, 3, 3) float initial world_from_part rotations
+    mask   : optional (b, n) bool, False on padding: padding gets zero residuals and Jacobian rows,
+             so it adds nothing to any sum
+    Arrays are laid out coordinate-major, (k, 3, n) points and (k, 11, n) Jacobian rows, so every
+    per-coordinate operation runs over contiguous memory. A fit of a few hundred points costs numpy
+    call overhead, not arithmetic; sharing each call among the problems of a batch is the speed-up.
     """
 
-    def __init__(self, points: np.ndarray, base: np.ndarray):
-        self.points_t = np.ascontiguousarray(points.T)  # (3, n) normalised
-        self.base = base  # (3, 3) initial world_from_part rotation
-        self._x: np.ndarray | None = None
-        self._r: np.ndarray | None = None
-        self._jt: np.ndarray | None = None
+    def __init__(self, points: np.ndarray, base: np.ndarray, mask: np.ndarray | None = None):
+        self.points_t = np.ascontiguousarray(_transposed(points))  # (b, 3, n)
+        self.base = base
+        self.weights = None if mask is None or mask.all() else mask.astype(np.float64)
 
     def rotation(self, x: np.ndarray) -> np.ndarray:
-        rx, ry, rz, *_ = _axis_rotations(x[5:8])
-        return self.base @ rx @ ry @ rz
+        """(b, 3, 3) world_from_part rotations of (b, 11) parameters."""
+        rotations, _ = _axis_rotations(x[:, 5:8], derivatives=False)
+        return self.base @ rotations[:, 0] @ rotations[:, 1] @ rotations[:, 2]
 
-    def _evaluate(self, x: np.ndarray) -> None:
-        if self._x is not None and np.array_equal(x, self._x):
-            return
-        e1, e2 = float(x[0]), float(x[1])
-        a1, a2, a3 = float(x[2]), float(x[3]), float(x[4])
-        rx, ry, rz, drx, dry, drz = _axis_rotations(x[5:8])
-        m = rx @ ry @ rz
-        rot = self.base @ m
-        p0 = self.base.T @ (self.points_t - x[8:11, None])  # (3, n) in the initial frame
-        q = m.T @ p0  # (3, n) part-frame points
+    def evaluate(
+        self, x: np.ndarray, rows: np.ndarray, jacobian: bool = True
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """(k, n) residuals and (k, 11, n) transposed Jacobian (None if not asked) of problems rows at x.
+
+        x : (k, 11) float parameters; rows : (k,) int problem indices
+        """
+        base = self.base[rows]
+        e1, e2, scales = x[:, 0:1], x[:, 1:2], x[:, 2:5]  # (k, 1) broadcast over the points
+        rotations, drot = _axis_rotations(x[:, 5:8], jacobian)
+        rx, ry, rz = rotations[:, 0], rotations[:, 1], rotations[:, 2]
+        rxy = rx @ ry
+        m = rxy @ rz
+        p0 = _transposed(base) @ (self.points_t[rows] - x[:, 8:11, None])  # (k, 3, n) initial frame
+        q = _transposed(m) @ p0  # (k, 3, n) part-frame points
         absq = np.maximum(np.abs(q), _TINY)
-        inv_q = np.copysign(1.0 / absq, q)  # sign(q) / |q|
-        lx = np.log(absq[0] / a1)
-        ly = np.log(absq[1] / a2)
-        lz = np.log(absq[2] / a3)
-        u = np.exp((2.0 / e2) * lx)
-        v = np.exp((2.0 / e2) * ly)
-        w = np.exp((2.0 / e1) * lz)
+        logs = np.log(absq / scales[:, :, None])  # (k, 3, n) log(|x| / a1), log(|y| / a2), log(|z| / a3)
+        powers = np.exp((2.0 / x[:, [1, 1, 0], None]) * logs)  # (k, 3, n) u, v, w: (|x|/a1)^(2/e2), ...
+        u, v, w = powers[:, 0], powers[:, 1], powers[:, 2]
         big_a = np.maximum(u + v, _TINY)
         log_a = np.log(big_a)
         big_b = np.exp((e2 / e1) * log_a)
         f = np.maximum(big_b + w, _TINY)
         log_f = np.log(f)
         g = np.exp(e1 * log_f)
-        s = (a1 * a2 * a3) ** 0.25
+        s = np.prod(scales, axis=1, keepdims=True) ** 0.25  # (k, 1)
         gm1 = g - 1.0
-        self._r = s * gm1
+        r = s * gm1
+        weights = None if self.weights is None else self.weights[rows]
+        if weights is not None:
+            r *= weights
+        if not jacobian:
+            return r, None
 
         k = 2.0 / e1
-        bu = k * (big_b / big_a) * u  # (n,) common factors of dF/dq and dF/da
-        bv = k * (big_b / big_a) * v
-        kw = k * w
+        # (k, 3, n) common factors of dF/dq and dF/da: 2/e1 B/A u, 2/e1 B/A v, 2/e1 w
+        factors = powers * (k * (big_b / big_a))[:, None]
+        factors[:, 2] = k * w
         sdg = s * e1 * g / f  # s * dG/dF
-        jt = np.empty((_N_PARAMS, q.shape[1]))
+        lx, ly, lz = logs[:, 0], logs[:, 1], logs[:, 2]
         da_de2 = -(2.0 / e2**2) * (u * lx + v * ly)
         df_de2 = big_b * (log_a / e1 + (e2 / e1) * da_de2 / big_a)
         df_de1 = -(e2 / e1**2) * log_a * big_b - (2.0 / e1**2) * lz * w
-        jt[0] = s * g * (log_f + e1 * df_de1 / f)
-        jt[1] = sdg * df_de2
-        jt[2] = -sdg * bu / a1 + gm1 * (s / (4.0 * a1))
-        jt[3] = -sdg * bv / a2 + gm1 * (s / (4.0 * a2))
-        jt[4] = -sdg * kw / a3 + gm1 * (s / (4.0 * a3))
-        sdq = np.empty_like(q)  # (3, n) s * dG/dq
-        sdq[0] = sdg * bu * inv_q[0]
-        sdq[1] = sdg * bv * inv_q[1]
-        sdq[2] = sdg * kw * inv_q[2]
-        for row, dm in zip((5, 6, 7), (drx @ ry @ rz, rx @ dry @ rz, rx @ ry @ drz), strict=True):
-            jt[row] = np.einsum("kn,kn->n", sdq, dm.T @ p0)
-        jt[8:11] = -(rot @ sdq)
-        self._x = x.copy()
-        self._jt = jt
+        jt = np.empty((len(rows), _N_PARAMS, q.shape[2]))
+        jt[:, 0] = s * g * (log_f + e1 * df_de1 / f)
+        jt[:, 1] = sdg * df_de2
+        jt[:, 2:5] = (
+            -sdg[:, None] * factors / scales[:, :, None] + gm1[:, None] * (s / (4.0 * scales))[:, :, None]
+        )
+        # (k, 3, n) s * dG/dq, sign(q) / |q| standing in for d|q|/dq / |q|
+        sdq = sdg[:, None] * factors * np.copysign(1.0 / absq, q)
+        assert drot is not None
+        dms = np.empty((len(rows), 3, 3, 3))  # d(rx ry rz)/d(alpha, beta, gamma)
+        dms[:, 0], dms[:, 1], dms[:, 2] = drot[:, 0] @ ry @ rz, rx @ drot[:, 1] @ rz, rxy @ drot[:, 2]
+        # (k, 3, 3, n) dm^T p0 of each angle, as one (9, 3) @ (3, n) product per problem
+        moved = (_transposed(dms).reshape(-1, 9, 3) @ p0).reshape(-1, 3, 3, q.shape[2])
+        jt[:, 5:8] = (sdq[:, None] * moved).sum(axis=2)
+        jt[:, 8:11] = -((base @ m) @ sdq)
+        if weights is not None:
+            jt *= weights[:, None, :]
+        return r, jt
 
     def residuals(self, x: np.ndarray) -> np.ndarray:
-        self._evaluate(x)
-        assert self._r is not None
-        return self._r
-
-    def jacobian_t(self, x: np.ndarray) -> np.ndarray:
-        """(11, n) transposed Jacobian."""
-        self._evaluate(x)
-        assert self._jt is not None
-        return self._jt
+        """(n,) residuals of a single problem at (11,) x (for scipy's solvers)."""
+        return self.evaluate(x[None], np.zeros(1, dtype=np.int64), jacobian=False)[0][0]
 
     def jacobian(self, x: np.ndarray) -> np.ndarray:
-        """(n, 11) Jacobian."""
-        return self.jacobian_t(x).T
+        """(n, 11) Jacobian of a single problem at (11,) x (for scipy's solvers)."""
+        jt = self.evaluate(x[None], np.zeros(1, dtype=np.int64))[1]
+        assert jt is not None
+        return jt[0].T
 
 
 def _principal_frames(centred: np.ndarray) -> tuple[list[np.ndarray], bool]:
@@ -165,17 +186,42 @@ def _principal_frames(centred: np.ndarray) -> tuple[list[np.ndarray], bool]:
     return frames, ambiguous
 
 
-def _solve(points: np.ndarray, base: np.ndarray, solver: str) -> tuple[np.ndarray, float, bool, _Objective]:
-    local = points @ base
+def _start(unit: np.ndarray, base: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(11,) initial parameters and their lower and upper bounds for unit points in frame base."""
+    local = unit @ base
     half = 0.5 * (local.max(axis=0) - local.min(axis=0))
     half = np.maximum(half, 1e-3 * max(half.max(), _TINY))
     x0 = np.concatenate(([1.0, 1.0], half, np.zeros(3), np.zeros(3)))
     lower = np.concatenate(([tol.EPS_MIN] * 2, half * (1 - tol.SCALE_FREEDOM), [-np.pi] * 3, [-np.inf] * 3))
     upper = np.concatenate(([tol.EPS_MAX] * 2, half * (1 + tol.SCALE_FREEDOM), [np.pi] * 3, [np.inf] * 3))
-    objective = _Objective(points, base)
-    if solver == "lm":
-        x, ok = _projected_levenberg_marquardt(objective, x0, lower, upper)
-    elif solver == "least_squares":
+    return x0, lower, upper
+
+
+# One solved problem: (11,) parameters, objective value, converged, (3, 3) world_from_part rotation.
+_Solved = tuple[np.ndarray, float, bool, np.ndarray]
+
+
+def _solve_lm(problems: list[tuple[np.ndarray, np.ndarray]]) -> list[_Solved]:
+    """Each (n_i, 3) unit point set in its (3, 3) initial frame, solved by one batched LM run."""
+    longest = max(len(unit) for unit, _ in problems)
+    points = np.empty((len(problems), longest, 3))
+    mask = np.zeros((len(problems), longest), dtype=bool)
+    for i, (unit, _) in enumerate(problems):
+        # Padding repeats the first point (any finite point will do: its residual is masked out).
+        points[i, : len(unit)], points[i, len(unit) :] = unit, unit[0]
+        mask[i, : len(unit)] = True
+    x0, lower, upper = (np.array(v) for v in zip(*(_start(u, b) for u, b in problems), strict=True))
+    objective = _Objective(points, np.array([base for _, base in problems]), mask)
+    x, cost, ok = _projected_levenberg_marquardt(objective, x0, lower, upper)
+    rotations = objective.rotation(x)
+    return [(x[i], float(cost[i]), bool(ok[i]), rotations[i]) for i in range(len(problems))]
+
+
+def _solve_scipy(unit: np.ndarray, base: np.ndarray, solver: str) -> _Solved:
+    """One unit point set in its initial frame, solved by scipy's least_squares or L-BFGS-B."""
+    x0, lower, upper = _start(unit, base)
+    objective = _Objective(unit[None], base[None])
+    if solver == "least_squares":
         result = least_squares(
             objective.residuals,
             x0,
@@ -189,7 +235,7 @@ def _solve(points: np.ndarray, base: np.ndarray, solver: str) -> tuple[np.ndarra
             gtol=1e-8,
         )
         x, ok = result.x, bool(result.status > 0)
-    elif solver == "lbfgsb":
+    else:
 
         def value_and_grad(x: np.ndarray) -> tuple[float, np.ndarray]:
             r = objective.residuals(x)
@@ -206,60 +252,92 @@ def _solve(points: np.ndarray, base: np.ndarray, solver: str) -> tuple[np.ndarra
             options={"maxiter": 500},
         )
         x, ok = result.x, bool(result.success)
-    else:
-        raise ValueError(f"solver must be 'lm', 'least_squares' or 'lbfgsb', got {solver!r}")
     r = objective.residuals(x)
-    return x, float(r @ r), ok, objective
+    return x, float(r @ r), ok, objective.rotation(x[None])[0]
+
+
+def _damped_steps(
+    hess: np.ndarray, grad: np.ndarray, scale: np.ndarray, free: np.ndarray, damping: np.ndarray
+) -> np.ndarray:
+    """(k, 11) Marquardt steps; zero on blocked parameters, NaN where the damped system is singular.
+
+    hess : (k, 11, 11); grad, scale : (k, 11); free : (k, 11) bool; damping : (k,)
+    """
+    eye = np.eye(_N_PARAMS)
+    system = hess + damping[:, None, None] * (scale[:, :, None] * eye)
+    # Blocked parameters get an identity row and column and a zero right-hand side: a zero step,
+    # and the free parameters solve the same system as the one restricted to them.
+    system = np.where(free[:, :, None] & free[:, None, :], system, eye)
+    rhs = np.where(free, -grad, 0.0)[:, :, None]
+    try:
+        return np.linalg.solve(system, rhs)[:, :, 0]
+    except np.linalg.LinAlgError:
+        steps = np.full(grad.shape, np.nan)
+        for i in range(len(grad)):
+            try:
+                steps[i] = np.linalg.solve(system[i], rhs[i])[:, 0]
+            except np.linalg.LinAlgError:
+                pass  # NaN: the candidate is rejected and the damping grows, as for any failed step
+        return steps
 
 
 def _projected_levenberg_marquardt(
     objective: _Objective, x0: np.ndarray, lower: np.ndarray, upper: np.ndarray, max_iter: int = 60
-) -> tuple[np.ndarray, bool]:
-    """Levenberg-Marquardt with Marquardt's diagonal scaling and bounds (projected, active set).
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(b, 11) parameters, (b,) objective and (b,) bool converged of b problems solved side by side.
 
-    On these 11-parameter problems it reaches the optimum of scipy's trust-region reflective solver in
-    the same number of steps at a fraction of the per-step overhead (bench/bench_fitting.py).
+    Levenberg-Marquardt with Marquardt's diagonal scaling and bounds (projected, active set); each
+    problem keeps its own damping, iteration count and stopping test, exactly as if run alone, and
+    the batch only shares the numpy calls. On these 11-parameter problems it reaches the optimum of
+    scipy's trust-region reflective solver in the same number of steps at a fraction of the per-step
+    overhead (bench/bench_fitting.py). x0, lower, upper : (b, 11) float
     """
+    b = len(x0)
     x = np.clip(x0, lower, upper)
-    r = objective.residuals(x)
-    cost = float(r @ r)
-    damping = 1e-3
+    r, _ = objective.evaluate(x, np.arange(b), jacobian=False)
+    cost = np.einsum("bn,bn->b", r, r)
+    damping = np.full(b, 1e-3)
     span = upper - lower
     margin = 1e-9 * np.where(np.isfinite(span), span, 1.0)
-    for _ in range(max_iter):
-        jac_t = objective.jacobian_t(x)
-        grad = jac_t @ r
-        hess = jac_t @ jac_t.T
-        scale = np.maximum(np.diag(hess), 1e-12)
-        # Parameters held at a bound by the gradient stay there this step (projected Newton).
-        blocked = ((x <= lower + margin) & (grad > 0)) | ((x >= upper - margin) & (grad < 0))
-        free = ~blocked
-        improved = False
-        while damping < 1e7:
-            step = np.zeros_like(x)
-            try:
-                step[free] = np.linalg.solve(
-                    hess[np.ix_(free, free)] + damping * np.diag(scale[free]), -grad[free]
-                )
-            except np.linalg.LinAlgError:
-                damping *= 10.0
-                continue
-            candidate = np.clip(x + step, lower, upper)
-            r_new = objective.residuals(candidate)
-            cost_new = float(r_new @ r_new)
-            if cost_new < cost:
-                improved = True
-                break
-            damping *= 10.0
-        if not improved:
-            return x, True
-        moved = np.abs(candidate - x).max()
-        decrease = cost - cost_new
-        x, r, cost = candidate, r_new, cost_new
-        damping = max(damping / 10.0, 1e-9)
-        if decrease <= 1e-6 * max(cost, 1e-30) or moved <= 1e-7:
-            return x, True
-    return x, False
+    ok, running = np.ones(b, dtype=bool), np.ones(b, dtype=bool)
+    iterations = np.zeros(b, dtype=np.int64)
+    grad, scale, free = np.empty((b, _N_PARAMS)), np.empty((b, _N_PARAMS)), np.empty((b, _N_PARAMS), bool)
+    hess = np.empty((b, _N_PARAMS, _N_PARAMS))
+    fresh = np.arange(b)  # problems starting an iteration: they need the Jacobian at their x
+    while True:
+        spent = fresh[iterations[fresh] >= max_iter]
+        ok[spent] = running[spent] = False
+        fresh = fresh[iterations[fresh] < max_iter]
+        if len(fresh):
+            iterations[fresh] += 1
+            _, jac_t = objective.evaluate(x[fresh], fresh)
+            assert jac_t is not None
+            grad[fresh] = (jac_t @ r[fresh][:, :, None])[:, :, 0]
+            hess[fresh] = jac_t @ _transposed(jac_t)
+            scale[fresh] = np.maximum(np.diagonal(hess[fresh], axis1=1, axis2=2), 1e-12)
+            # Parameters held at a bound by the gradient stay there this step (projected Newton).
+            xf, gf, lo, hi = x[fresh], grad[fresh], lower[fresh], upper[fresh]
+            blocked = ((xf <= lo + margin[fresh]) & (gf > 0)) | ((xf >= hi - margin[fresh]) & (gf < 0))
+            free[fresh] = ~blocked
+        rows = np.flatnonzero(running)
+        if not len(rows):
+            return x, cost, ok
+        steps = _damped_steps(hess[rows], grad[rows], scale[rows], free[rows], damping[rows])
+        candidate = np.clip(x[rows] + steps, lower[rows], upper[rows])
+        r_new, _ = objective.evaluate(candidate, rows, jacobian=False)
+        cost_new = np.einsum("bn,bn->b", r_new, r_new)
+        better = cost_new < cost[rows]  # NaN (a singular step) is never better
+        worse = rows[~better]
+        damping[worse] *= 10.0
+        running[worse[damping[worse] >= 1e7]] = False  # no step improves: converged where it is
+        took = rows[better]
+        moved = np.abs(candidate[better] - x[took]).max(axis=1)
+        decrease = cost[took] - cost_new[better]
+        x[took], r[took], cost[took] = candidate[better], r_new[better], cost_new[better]
+        damping[took] = np.maximum(damping[took] / 10.0, 1e-9)
+        done = (decrease <= 1e-6 * np.maximum(cost[took], 1e-30)) | (moved <= 1e-7)
+        running[took[done]] = False
+        fresh = took[~done]
 
 
 def radial_errors(sq: Superquadric, points: np.ndarray) -> np.ndarray:
@@ -267,6 +345,13 @@ def radial_errors(sq: Superquadric, points: np.ndarray) -> np.ndarray:
     local = sq.to_part(points)
     f = np.maximum(sq.inside_outside(points), _TINY)
     return np.linalg.norm(local, axis=1) * np.abs(1.0 - f ** (-sq.shape[0] / 2.0))
+
+
+def _checked(points: np.ndarray) -> np.ndarray:
+    points = np.asanyarray(points, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise ValueError(f"points must have shape (n, 3), got {points.shape}")
+    return points
 
 
 def fit_superquadric(points: np.ndarray, *, solver: str = "lm", retry_poor: bool = True) -> FitResult:
@@ -277,35 +362,91 @@ def fit_superquadric(points: np.ndarray, *, solver: str = "lm", retry_poor: bool
     axis choices are tried and the lowest objective is kept. retry_poor=False tries them only when the
     choice is ambiguous (for callers that fit many sets that are not superquadrics at all).
     """
-    points = np.asanyarray(points, dtype=np.float64)
-    if points.ndim != 2 or points.shape[1] != 3:
-        raise ValueError(f"points must have shape (n, 3), got {points.shape}")
+    if solver not in ("lm", "least_squares", "lbfgsb"):
+        raise ValueError(f"solver must be 'lm', 'least_squares' or 'lbfgsb', got {solver!r}")
     with _BLAS.limit(limits=1, user_api="blas"):
-        return _fit(points, solver, retry_poor)
+        return _fit([_checked(points)], solver, retry_poor)[0]
 
 
-def _fit(points: np.ndarray, solver: str, retry_poor: bool) -> FitResult:
-    n = len(points)
-    if n < _N_PARAMS or not np.all(np.isfinite(points)):
-        return FitResult.failed(n)
-    centroid = points.mean(axis=0)
-    centred = points - centroid
-    size = float(np.linalg.norm(centred, axis=1).max())  # rotation-invariant, so fits move with the points
-    if size <= _TINY:
-        return FitResult.failed(n)
-    unit = centred / size
-    frames, ambiguous = _principal_frames(unit)
+def fit_superquadrics(point_sets: Sequence[np.ndarray], *, retry_poor: bool = True) -> list[FitResult]:
+    """FitResult of each (n_i, 3) point set: fit_superquadric of each, the "lm" solver run as one batch.
 
-    best: tuple[float, Superquadric, bool] | None = None
-    for index, base in enumerate(frames):
-        if index > 0 and best is not None and not ambiguous:
-            if not retry_poor or float(radial_errors(best[1], points).mean()) <= tol.FIT_RETRY_ERROR * size:
-                break
-        x, cost, ok, objective = _solve(unit, base, solver)
-        sq = Superquadric(x[0:2], x[2:5] * size, objective.rotation(x), x[8:11] * size + centroid)
-        if best is None or cost < best[0]:
-            best = (cost, sq, ok)
-    assert best is not None
-    cost, sq, ok = best
-    error = float(radial_errors(sq, points).mean())
-    return FitResult(sq, error, cost, ok and np.isfinite(error), n)
+    Each set is solved as if alone (its own damping, steps and stopping test), so the results are
+    those of fitting the sets one by one, to rounding; the batch shares numpy's per-call overhead,
+    which is most of the cost of a fit of a few hundred points.
+    """
+    if not len(point_sets):
+        return []
+    with _BLAS.limit(limits=1, user_api="blas"):
+        return _fit([_checked(p) for p in point_sets], "lm", retry_poor)
+
+
+@dataclass(frozen=True)
+class _Prepared:
+    """A point set made ready for the solver: (n, 3) unit points, centred and scaled, and its frames."""
+
+    points: np.ndarray
+    centroid: np.ndarray
+    size: float
+    unit: np.ndarray
+    frames: list[np.ndarray]
+    ambiguous: bool
+
+    @classmethod
+    def from_points(cls, points: np.ndarray) -> _Prepared | None:
+        """The prepared set, or None when it cannot be fitted (too few, non-finite or coincident points)."""
+        if len(points) < _N_PARAMS or not np.all(np.isfinite(points)):
+            return None
+        centroid = points.mean(axis=0)
+        centred = points - centroid
+        size = float(np.linalg.norm(centred, axis=1).max())  # rotation-invariant: fits move with points
+        if size <= _TINY:
+            return None
+        unit = centred / size
+        frames, ambiguous = _principal_frames(unit)
+        return cls(points, centroid, size, unit, frames, ambiguous)
+
+    def superquadric(self, x: np.ndarray, rotation: np.ndarray) -> Superquadric:
+        """The solid of (11,) solver parameters x, back in the points' frame and units."""
+        return Superquadric(x[0:2], x[2:5] * self.size, rotation, x[8:11] * self.size + self.centroid)
+
+
+def _is_poor(p: _Prepared | None, best: tuple[float, Superquadric, bool] | None) -> bool:
+    """Whether an unambiguous set's best fit so far is poor enough to try its next frame."""
+    if p is None or p.ambiguous or best is None:
+        return False
+    return not float(radial_errors(best[1], p.points).mean()) <= tol.FIT_RETRY_ERROR * p.size
+
+
+def _fit(point_sets: list[np.ndarray], solver: str, retry_poor: bool) -> list[FitResult]:
+    """FitResult of each point set; the frames every set tries are solved together, round by round.
+
+    A set with an ambiguous z axis tries its three frames at once; otherwise the first frame, then
+    (retry_poor) the next one while the best fit so far is poor, and the lowest objective is kept,
+    the earlier frame winning a tie.
+    """
+    prepared = [_Prepared.from_points(p) for p in point_sets]
+    best: list[tuple[float, Superquadric, bool] | None] = [None] * len(prepared)
+    jobs = [(i, f) for i, p in enumerate(prepared) if p is not None for f in range(3 if p.ambiguous else 1)]
+    for next_frame in (1, 2, None):
+        problems = [(prepared[i].unit, prepared[i].frames[f]) for i, f in jobs]  # type: ignore[union-attr]
+        if solver == "lm":
+            solved = _solve_lm(problems) if problems else []
+        else:
+            solved = [_solve_scipy(unit, base, solver) for unit, base in problems]
+        for (i, _), (x, cost, ok, rotation) in zip(jobs, solved, strict=True):
+            current = best[i]
+            if current is None or cost < current[0]:
+                best[i] = (cost, prepared[i].superquadric(x, rotation), ok)  # type: ignore[union-attr]
+        if next_frame is None or not retry_poor:
+            break
+        jobs = [(i, next_frame) for i, p in enumerate(prepared) if _is_poor(p, best[i])]
+    results = []
+    for points, p, outcome in zip(point_sets, prepared, best, strict=True):
+        if p is None or outcome is None:
+            results.append(FitResult.failed(len(points)))
+            continue
+        cost, sq, ok = outcome
+        error = float(radial_errors(sq, p.points).mean())
+        results.append(FitResult(sq, error, cost, ok and np.isfinite(error), len(p.points)))
+    return results

@@ -15,7 +15,7 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
-from gtp.fitting import FitResult, fit_superquadric
+from gtp.fitting import FitResult, fit_superquadrics
 from gtp.rays import sample_surface
 from gtp.superquadric import Superquadric
 
@@ -107,12 +107,29 @@ class _Segmenter:
         self.diag = diag
         self.nodes: list[_Node] = []
         self._pair_fits: dict[tuple[int, int], FitResult] = {}
+        # Fits by the exact (ordered) point indices they used: split and merge fit some sets twice
+        # (a leaf, a half small enough to be used whole), and a fit depends on nothing else.
+        self._fits: dict[bytes, FitResult] = {}
 
     def fit(self, members: np.ndarray, n_points: int | None = None) -> FitResult:
+        return self.fit_many([members], n_points)[0]
+
+    def fit_many(self, sets: list[np.ndarray], n_points: int | None = None) -> list[FitResult]:
+        """FitResult of each (n_s,) int index set, subsampled to n_points, solved in one batch.
+
+        The subsamples are drawn in order, so the random stream (and every result) is that of
+        fitting the sets one by one.
+        """
         n_points = n_points or self.params.fit_points
-        if len(members) > n_points:
-            members = np.sort(self.rng.choice(members, n_points, replace=False))
-        return fit_superquadric(self.points[members], retry_poor=False)
+        chosen = [
+            np.sort(self.rng.choice(members, n_points, replace=False)) if len(members) > n_points else members
+            for members in sets
+        ]
+        keys = [members.tobytes() for members in chosen]
+        missing = {key: members for key, members in zip(keys, chosen, strict=True) if key not in self._fits}
+        fits = fit_superquadrics([self.points[members] for members in missing.values()], retry_poor=False)
+        self._fits.update(zip(missing, fits, strict=True))
+        return [self._fits[key] for key in keys]
 
     def relative_error(self, fit: FitResult) -> float:
         return fit.error / self.diag if fit.converged else np.inf
@@ -158,35 +175,40 @@ class _Segmenter:
         best = cuts[0]
         if len(cuts) > 1:
             # Keep the cut whose two halves are best explained by one superquadric each.
-            scores = [sum(self.fit(h, self.params.search_points).error * len(h) for h in cut) for cut in cuts]
+            fits = iter(self.fit_many([h for cut in cuts for h in cut], self.params.search_points))
+            scores = [sum(next(fits).error * len(h) for h in cut) for cut in cuts]
             best = cuts[int(np.argmin(scores))]
         self.split(best[0], depth + 1, leaves)
         self.split(best[1], depth + 1, leaves)
 
     # ---- merge --------------------------------------------------------------------------------
-    def pair_fit(self, a: int, b: int) -> FitResult:
-        key = (min(a, b), max(a, b))
-        if key not in self._pair_fits:
-            self._pair_fits[key] = self.fit(np.concatenate((self.nodes[a].members, self.nodes[b].members)))
-        return self._pair_fits[key]
+    def pair_fits(self, pairs: list[tuple[int, int]]) -> list[FitResult]:
+        """FitResult of the union of each (a, b) pair of nodes; each pair is fitted once, new ones batched."""
+        keys = [(min(a, b), max(a, b)) for a, b in pairs]
+        missing = [key for key in dict.fromkeys(keys) if key not in self._pair_fits]
+        unions = [np.concatenate((self.nodes[a].members, self.nodes[b].members)) for a, b in missing]
+        self._pair_fits.update(zip(missing, self.fit_many(unions), strict=True))
+        return [self._pair_fits[key] for key in keys]
 
     def merge(self, leaves: list[np.ndarray], leaf_adjacency: set[tuple[int, int]]) -> list[int]:
         p = self.params
-        for members in leaves:
-            self.nodes.append(_Node(members, self.fit(members)))
+        for members, fit in zip(leaves, self.fit_many(leaves), strict=True):
+            self.nodes.append(_Node(members, fit))
         active = set(range(len(leaves)))
         for a, b in leaf_adjacency:
             self.nodes[a].neighbours.add(b)
             self.nodes[b].neighbours.add(a)
         while len(active) > 1:
-            candidates = []
+            pairs = []
             for a in sorted(active):
                 others = self.nodes[a].neighbours if p.neighbours == "adjacent" else active - {a}
                 for b in sorted(others):
                     if b > a and b in active:
-                        fit = self.pair_fit(a, b)
-                        if fit.converged:
-                            candidates.append((fit.error, a, b, fit))
+                        pairs.append((a, b))
+            candidates = []
+            for (a, b), fit in zip(pairs, self.pair_fits(pairs), strict=True):
+                if fit.converged:
+                    candidates.append((fit.error, a, b, fit))
             candidates.sort(key=lambda c: (c[0], c[1], c[2]))
             merged = False
             for _, a, b, fit in candidates:
