@@ -92,20 +92,28 @@ class _Objective:
         rotations, _ = _axis_rotations(x[:, 5:8], derivatives=False)
         return self.base @ rotations[:, 0] @ rotations[:, 1] @ rotations[:, 2]
 
-    def evaluate(
-        self, x: np.ndarray, rows: np.ndarray, jacobian: bool = True
+    def evaluate(self, x: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(k, n) residuals and (k, 11, n) transposed Jacobian of problems rows at (k, 11) x."""
+        r, jac_t = self._evaluate(x, rows, jacobian=True)
+        assert jac_t is not None
+        return r, jac_t
+
+    def _evaluate(
+        self, x: np.ndarray, rows: np.ndarray, jacobian: bool
     ) -> tuple[np.ndarray, np.ndarray | None]:
         """(k, n) residuals and (k, 11, n) transposed Jacobian (None if not asked) of problems rows at x.
 
         x : (k, 11) float parameters; rows : (k,) int problem indices
         """
-        base = self.base[rows]
+        whole = len(rows) == len(self.base)  # rows are sorted: all of them means no gather
+        base = self.base if whole else self.base[rows]
+        points_t = self.points_t if whole else self.points_t[rows]
         e1, e2, scales = x[:, 0:1], x[:, 1:2], x[:, 2:5]  # (k, 1) broadcast over the points
         rotations, drot = _axis_rotations(x[:, 5:8], jacobian)
         rx, ry, rz = rotations[:, 0], rotations[:, 1], rotations[:, 2]
         rxy = rx @ ry
         m = rxy @ rz
-        p0 = _transposed(base) @ (self.points_t[rows] - x[:, 8:11, None])  # (k, 3, n) initial frame
+        p0 = _transposed(base) @ (points_t - x[:, 8:11, None])  # (k, 3, n) initial frame
         q = _transposed(m) @ p0  # (k, 3, n) part-frame points
         absq = np.maximum(np.abs(q), _TINY)
         logs = np.log(absq / scales[:, :, None])  # (k, 3, n) log(|x| / a1), log(|y| / a2), log(|z| / a3)
@@ -120,7 +128,7 @@ class _Objective:
         s = np.prod(scales, axis=1, keepdims=True) ** 0.25  # (k, 1)
         gm1 = g - 1.0
         r = s * gm1
-        weights = None if self.weights is None else self.weights[rows]
+        weights = None if self.weights is None else self.weights if whole else self.weights[rows]
         if weights is not None:
             r *= weights
         if not jacobian:
@@ -156,13 +164,11 @@ class _Objective:
 
     def residuals(self, x: np.ndarray) -> np.ndarray:
         """(n,) residuals of a single problem at (11,) x (for scipy's solvers)."""
-        return self.evaluate(x[None], np.zeros(1, dtype=np.int64), jacobian=False)[0][0]
+        return self._evaluate(x[None], np.zeros(1, dtype=np.int64), jacobian=False)[0][0]
 
     def jacobian(self, x: np.ndarray) -> np.ndarray:
         """(n, 11) Jacobian of a single problem at (11,) x (for scipy's solvers)."""
-        jt = self.evaluate(x[None], np.zeros(1, dtype=np.int64))[1]
-        assert jt is not None
-        return jt[0].T
+        return self.evaluate(x[None], np.zeros(1, dtype=np.int64))[1][0].T
 
 
 def _principal_frames(centred: np.ndarray) -> tuple[list[np.ndarray], bool]:
@@ -281,6 +287,21 @@ def _damped_steps(
         return steps
 
 
+def _linearised(
+    x: np.ndarray, r: np.ndarray, jac_t: np.ndarray, lower: np.ndarray, upper: np.ndarray, margin: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(k, 11) gradient, (k, 11, 11) Gauss-Newton Hessian, (k, 11) Marquardt scale, (k, 11) bool free.
+
+    x : (k, 11); r : (k, n); jac_t : (k, 11, n); lower, upper, margin : (k, 11)
+    """
+    grad = (jac_t @ r[:, :, None])[:, :, 0]
+    hess = jac_t @ _transposed(jac_t)
+    scale = np.maximum(np.diagonal(hess, axis1=1, axis2=2), 1e-12)
+    # Parameters held at a bound by the gradient stay there this step (projected Newton).
+    blocked = ((x <= lower + margin) & (grad > 0)) | ((x >= upper - margin) & (grad < 0))
+    return grad, hess, scale, ~blocked
+
+
 def _projected_levenberg_marquardt(
     objective: _Objective, x0: np.ndarray, lower: np.ndarray, upper: np.ndarray, max_iter: int = 60
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -288,56 +309,51 @@ def _projected_levenberg_marquardt(
 
     Levenberg-Marquardt with Marquardt's diagonal scaling and bounds (projected, active set); each
     problem keeps its own damping, iteration count and stopping test, exactly as if run alone, and
-    the batch only shares the numpy calls. On these 11-parameter problems it reaches the optimum of
-    scipy's trust-region reflective solver in the same number of steps at a fraction of the per-step
-    overhead (bench/bench_fitting.py). x0, lower, upper : (b, 11) float
+    the batch only shares the numpy calls: the state holds the running problems only. On these
+    11-parameter problems it reaches the optimum of scipy's trust-region reflective solver in the
+    same number of steps at a fraction of the per-step overhead (bench/bench_fitting.py).
+    x0, lower, upper : (b, 11) float
     """
-    b = len(x0)
-    x = np.clip(x0, lower, upper)
-    r, _ = objective.evaluate(x, np.arange(b), jacobian=False)
-    cost = np.einsum("bn,bn->b", r, r)
-    damping = np.full(b, 1e-3)
+    out_x, out_cost, out_ok = np.empty_like(x0), np.empty(len(x0)), np.ones(len(x0), dtype=bool)
+    rows = np.arange(len(x0))  # the running problems
     span = upper - lower
     margin = 1e-9 * np.where(np.isfinite(span), span, 1.0)
-    ok, running = np.ones(b, dtype=bool), np.ones(b, dtype=bool)
-    iterations = np.zeros(b, dtype=np.int64)
-    grad, scale, free = np.empty((b, _N_PARAMS)), np.empty((b, _N_PARAMS)), np.empty((b, _N_PARAMS), bool)
-    hess = np.empty((b, _N_PARAMS, _N_PARAMS))
-    fresh = np.arange(b)  # problems starting an iteration: they need the Jacobian at their x
-    while True:
-        spent = fresh[iterations[fresh] >= max_iter]
-        ok[spent] = running[spent] = False
-        fresh = fresh[iterations[fresh] < max_iter]
-        if len(fresh):
-            iterations[fresh] += 1
-            _, jac_t = objective.evaluate(x[fresh], fresh)
-            assert jac_t is not None
-            grad[fresh] = (jac_t @ r[fresh][:, :, None])[:, :, 0]
-            hess[fresh] = jac_t @ _transposed(jac_t)
-            scale[fresh] = np.maximum(np.diagonal(hess[fresh], axis1=1, axis2=2), 1e-12)
-            # Parameters held at a bound by the gradient stay there this step (projected Newton).
-            xf, gf, lo, hi = x[fresh], grad[fresh], lower[fresh], upper[fresh]
-            blocked = ((xf <= lo + margin[fresh]) & (gf > 0)) | ((xf >= hi - margin[fresh]) & (gf < 0))
-            free[fresh] = ~blocked
-        rows = np.flatnonzero(running)
-        if not len(rows):
-            return x, cost, ok
-        steps = _damped_steps(hess[rows], grad[rows], scale[rows], free[rows], damping[rows])
-        candidate = np.clip(x[rows] + steps, lower[rows], upper[rows])
-        r_new, _ = objective.evaluate(candidate, rows, jacobian=False)
+    x = np.clip(x0, lower, upper)
+    # The Jacobian comes with every evaluation: an accepted step needs it next, at no extra call.
+    r, jac_t = objective.evaluate(x, rows)
+    cost = np.einsum("bn,bn->b", r, r)
+    grad, hess, scale, free = _linearised(x, r, jac_t, lower, upper, margin)
+    damping, iterations = np.full(len(x0), 1e-3), np.ones(len(x0), dtype=np.int64)
+    while len(rows):
+        steps = _damped_steps(hess, grad, scale, free, damping)
+        candidate = np.clip(x + steps, lower, upper)
+        r_new, jac_t = objective.evaluate(candidate, rows)
         cost_new = np.einsum("bn,bn->b", r_new, r_new)
-        better = cost_new < cost[rows]  # NaN (a singular step) is never better
-        worse = rows[~better]
-        damping[worse] *= 10.0
-        running[worse[damping[worse] >= 1e7]] = False  # no step improves: converged where it is
-        took = rows[better]
-        moved = np.abs(candidate[better] - x[took]).max(axis=1)
-        decrease = cost[took] - cost_new[better]
-        x[took], r[took], cost[took] = candidate[better], r_new[better], cost_new[better]
-        damping[took] = np.maximum(damping[took] / 10.0, 1e-9)
-        done = (decrease <= 1e-6 * np.maximum(cost[took], 1e-30)) | (moved <= 1e-7)
-        running[took[done]] = False
-        fresh = took[~done]
+        better = cost_new < cost  # NaN (a singular step) is never better
+        moved = np.abs(candidate - x).max(axis=1)
+        decrease = cost - cost_new
+        x = np.where(better[:, None], candidate, x)
+        r = np.where(better[:, None], r_new, r)
+        cost = np.where(better, cost_new, cost)
+        damping = np.where(better, np.maximum(damping / 10.0, 1e-9), damping * 10.0)
+        converged = better & ((decrease <= 1e-6 * np.maximum(cost, 1e-30)) | (moved <= 1e-7))
+        stuck = ~better & (damping >= 1e7)  # no step improves: converged where it is
+        spent = better & ~converged & (iterations >= max_iter)
+        finished = converged | stuck | spent
+        again = better & ~finished  # these start a new iteration at their new x
+        if again.any():
+            iterations[again] += 1
+            lin = _linearised(x[again], r[again], jac_t[again], lower[again], upper[again], margin[again])
+            grad[again], hess[again], scale[again], free[again] = lin
+        if finished.any():
+            done = rows[finished]
+            out_x[done], out_cost[done], out_ok[done] = x[finished], cost[finished], ~spent[finished]
+            keep = ~finished
+            rows, x, r, cost, damping, iterations = (a[keep] for a in (rows, x, r, cost, damping, iterations))
+            grad, hess, scale, free, lower, upper, margin = (
+                a[keep] for a in (grad, hess, scale, free, lower, upper, margin)
+            )
+    return out_x, out_cost, out_ok
 
 
 def radial_errors(sq: Superquadric, points: np.ndarray) -> np.ndarray:
