@@ -111,8 +111,20 @@ class _Segmenter:
         # (a leaf, a half small enough to be used whole), and a fit depends on nothing else.
         self._fits: dict[bytes, FitResult] = {}
 
-    def fit(self, members: np.ndarray, n_points: int | None = None) -> FitResult:
-        return self.fit_many([members], n_points)[0]
+    def draw(self, members: np.ndarray, n_points: int | None = None) -> np.ndarray:
+        """(n_f,) int the points a fit of the (n_s,) int set uses: a seeded subsample of n_points."""
+        n_points = n_points or self.params.fit_points
+        if len(members) > n_points:
+            return np.sort(self.rng.choice(members, n_points, replace=False))
+        return members
+
+    def fit_drawn(self, drawn: list[np.ndarray]) -> list[FitResult]:
+        """FitResult of each (n_f,) int drawn set, the ones not fitted before solved in one batch."""
+        keys = [members.tobytes() for members in drawn]
+        missing = {key: members for key, members in zip(keys, drawn, strict=True) if key not in self._fits}
+        fits = fit_superquadrics([self.points[members] for members in missing.values()], retry_poor=False)
+        self._fits.update(zip(missing, fits, strict=True))
+        return [self._fits[key] for key in keys]
 
     def fit_many(self, sets: list[np.ndarray], n_points: int | None = None) -> list[FitResult]:
         """FitResult of each (n_s,) int index set, subsampled to n_points, solved in one batch.
@@ -120,16 +132,7 @@ class _Segmenter:
         The subsamples are drawn in order, so the random stream (and every result) is that of
         fitting the sets one by one.
         """
-        n_points = n_points or self.params.fit_points
-        chosen = [
-            np.sort(self.rng.choice(members, n_points, replace=False)) if len(members) > n_points else members
-            for members in sets
-        ]
-        keys = [members.tobytes() for members in chosen]
-        missing = {key: members for key, members in zip(keys, chosen, strict=True) if key not in self._fits}
-        fits = fit_superquadrics([self.points[members] for members in missing.values()], retry_poor=False)
-        self._fits.update(zip(missing, fits, strict=True))
-        return [self._fits[key] for key in keys]
+        return self.fit_drawn([self.draw(members, n_points) for members in sets])
 
     def relative_error(self, fit: FitResult) -> float:
         return fit.error / self.diag if fit.converged else np.inf
@@ -156,12 +159,14 @@ class _Segmenter:
 
     def split(self, members: np.ndarray, depth: int, leaves: list[np.ndarray]) -> None:
         p = self.params
-        fit = self.fit(members)
-        if (
-            depth >= p.max_depth
-            or self.relative_error(fit) < p.split_error
-            or len(members) < 2 * p.min_points
-        ):
+        drawn = self.draw(members)
+        if depth >= p.max_depth or len(members) < 2 * p.min_points:
+            # A leaf whatever its fit says: its subsample is drawn, so the random stream is that of
+            # fitting it, but the fit is skipped.
+            leaves.append(members)
+            return
+        (fit,) = self.fit_drawn([drawn])
+        if self.relative_error(fit) < p.split_error:
             leaves.append(members)
             return
         pts = self.points[members]
@@ -175,7 +180,7 @@ class _Segmenter:
         best = cuts[0]
         if len(cuts) > 1:
             # Keep the cut whose two halves are best explained by one superquadric each.
-            fits = iter(self.fit_many([h for cut in cuts for h in cut], self.params.search_points))
+            fits = iter(self.fit_many([h for cut in cuts for h in cut], p.search_points))
             scores = [sum(next(fits).error * len(h) for h in cut) for cut in cuts]
             best = cuts[int(np.argmin(scores))]
         self.split(best[0], depth + 1, leaves)
