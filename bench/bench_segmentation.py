@@ -3,11 +3,12 @@
 (a) the generated composites of gtp.catalog.demo_catalog(): per-object mean per-part IoU and parts
     count, and the mean over lightbulb, screwdriver, bottle and mug (target >= 0.7);
 (b) the 10 labelled real meshes (DIR/<name>.ply, DIR/parts/<name>.face_labels.npy): per-object IoU, mean;
-(c) segmentation time of wt_nut_screwdriver.ply (16,180 faces), median of --repeat runs (target <= 1 s);
+(c) segmentation time of wt_nut_screwdriver.ply (16,180 faces), median of --repeat runs (target <= 0.4 s,
+    issue 13), and with --time-all of every shared mesh;
 (d) the sweep behind the defaults: levels k in (1, 2, 3) and the study's settings
     (split_positions=1, merge_rule="volume") against the defaults; mean IoU on composites and real meshes.
 
-    .venv/bin/python bench/bench_segmentation.py [--meshes DIR] [--quick] [--repeat 5]
+    .venv/bin/python bench/bench_segmentation.py [--meshes DIR] [--quick] [--repeat 5] [--time-all]
 """
 
 from __future__ import annotations
@@ -50,6 +51,21 @@ def score_all(objects, params: SegmentParams) -> list[tuple[str, int, int, int, 
     return rows
 
 
+def time_segmentation(mesh, repeat: int) -> list[float]:
+    """Seconds of each of `repeat` runs of segment_mesh, after one warm-up run."""
+    segment_mesh(mesh, seed=SEED)
+    runs = []
+    for _ in range(repeat):
+        start = time.perf_counter()
+        segment_mesh(mesh, seed=SEED)
+        runs.append(time.perf_counter() - start)
+    return runs
+
+
+def summary(runs: list[float]) -> tuple[float, float, float]:
+    return statistics.median(runs), min(runs), max(runs)
+
+
 def print_scores(rows) -> None:
     table(
         [[n, str(f), str(t), str(p), f"{iou:.3f}", f"{s:.2f}"] for n, f, t, p, iou, s in rows],
@@ -66,7 +82,10 @@ def composite_means(rows) -> tuple[float, float]:
 def main() -> int:
     p = parser(__doc__)
     p.add_argument("--quick", action="store_true", help="skip the parameter sweep (d)")
-    p.add_argument("--repeat", type=int, default=5, help="timed runs of (c)")
+    p.add_argument("--repeat", type=int, default=5, help="timed runs per mesh in (c)")
+    p.add_argument(
+        "--time-all", action="store_true", help="(c) times every shared mesh, not only the timed one"
+    )
     args = p.parse_args()
     header("segmentation (split-merge), seed 0, default SegmentParams")
     defaults = SegmentParams()
@@ -97,21 +116,21 @@ def main() -> int:
     else:
         skip("real-mesh IoU", args.meshes)
 
-    print(f"\n(c) segmentation time of {TIMED_MESH}")
+    print(f"\n(c) segmentation time, median of {args.repeat} runs after one warm-up")
     timed_path = args.meshes / f"{TIMED_MESH}.ply"
     if timed_path.exists():
-        mesh = load_mesh(timed_path)
-        segment_mesh(mesh, seed=SEED)  # warm-up
-        runs = []
-        for _ in range(args.repeat):
-            start = time.perf_counter()
-            segment_mesh(mesh, seed=SEED)
-            runs.append(time.perf_counter() - start)
-        med = statistics.median(runs)
-        print(
-            f"{TIMED_MESH}: {len(mesh.faces)} faces, median {med:.3f} s of {args.repeat} runs "
-            f"(min {min(runs):.3f}, max {max(runs):.3f}); target <= 1 s {verdict(med, 1.0, at_most=True)}"
-        )
+        paths = sorted(args.meshes.glob("*.ply")) if args.time_all else [timed_path]
+        rows, timed = [], {}
+        for path in paths:
+            mesh = load_mesh(path)
+            timed[path.stem] = runs = time_segmentation(mesh, args.repeat)
+            rows.append([path.stem, str(len(mesh.faces)), *(f"{v:.3f}" for v in summary(runs))])
+        table(rows, ["mesh", "faces", "median s", "min s", "max s"])
+        med = statistics.median(timed[TIMED_MESH])
+        print(f"{TIMED_MESH}: median {med:.3f} s; target <= 0.4 s {verdict(med, 0.4, at_most=True)}")
+        if args.time_all:
+            total = sum(map(statistics.median, timed.values()))
+            print(f"sum of medians over {len(paths)} meshes: {total:.2f} s")
         print(load_line("load after timing"))
     else:
         skip("segmentation time", args.meshes)

@@ -4,7 +4,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from gtp.fitting import fit_superquadric
+from gtp.fitting import fit_superquadric, fit_superquadrics
 
 from .conftest import random_superquadric, volume_iou
 
@@ -68,3 +68,25 @@ def test_a_fit_that_cannot_be_done_is_a_value_not_an_exception():
 def test_wrong_input_shape_says_what_was_expected():
     with pytest.raises(ValueError, match=r"shape \(n, 3\), got \(10, 2\)"):
         fit_superquadric(np.zeros((10, 2)))
+
+
+def test_a_batch_of_fits_equals_the_fits_one_by_one():
+    # Segmentation fits its point sets in batches and relies on each result being the set's own fit:
+    # sets of different sizes (padded in the batch), an ambiguous-axis set and one that cannot be fitted.
+    rng = np.random.default_rng(5)
+    sets = [noisy_samples(random_superquadric(rng), rng, n=int(n)) for n in (60, 250, 149)]
+    sets.append(rng.normal(size=(200, 3)))  # a blob: its z axis is ambiguous, three frames are tried
+    sets.append(np.zeros((5, 3)))
+    for retry_poor in (False, True):
+        batch = fit_superquadrics(sets, retry_poor=retry_poor)
+        for points, together in zip(sets, batch, strict=True):
+            alone = fit_superquadric(points, retry_poor=retry_poor)
+            assert together.converged == alone.converged and together.n_points == alone.n_points
+            if alone.superquadric is None:
+                assert together.superquadric is None
+                continue
+            assert together.error == pytest.approx(alone.error, rel=1e-9)
+            for name in ("shape", "scale", "rotation", "translation"):
+                a, b = getattr(together.superquadric, name), getattr(alone.superquadric, name)
+                assert np.allclose(a, b, rtol=1e-9, atol=1e-12), name
+    assert fit_superquadrics([]) == []

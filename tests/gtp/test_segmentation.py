@@ -83,3 +83,37 @@ def test_a_mesh_in_several_pieces_is_segmented(real_mesh):
     mesh: trimesh.Trimesh = real_mesh("gz_door_handle")  # 650 faces in 4 pieces, not watertight
     seg = segment_mesh(mesh, seed=0)
     assert len(seg.parts) >= 1 and len(seg.face_labels) == len(mesh.faces)
+
+
+def test_batched_and_reused_fits_give_the_parts_of_fitting_one_by_one(catalog, monkeypatch):
+    # Segmentation batches its fits and reuses the fit of an index set it has fitted before; neither
+    # may change a part: fitting every set alone, afresh, must give the same labels and solids.
+    import gtp.segmentation as segmentation
+    from gtp.fitting import fit_superquadric
+
+    mesh = catalog["screwdriver"].mesh
+    batched = segment_mesh(mesh, seed=1)
+    calls: list[int] = []
+
+    def one_by_one(point_sets, *, retry_poor):
+        calls.append(len(point_sets))
+        return [fit_superquadric(points, retry_poor=retry_poor) for points in point_sets]
+
+    monkeypatch.setattr(segmentation, "fit_superquadrics", one_by_one)
+    monkeypatch.setattr(segmentation._Segmenter, "fit_drawn", _fit_drawn_without_reuse)
+    alone = segment_mesh(mesh, seed=1)
+    assert calls and max(calls) > 1, "the batched path was not exercised"
+    assert np.array_equal(batched.face_labels, alone.face_labels)
+    assert (batched.n_leaves, batched.merges) == (alone.n_leaves, alone.merges)
+    for a, b in zip(batched.parts, alone.parts, strict=True):
+        assert np.array_equal(a.points, b.points)
+        for name in ("shape", "scale", "rotation", "translation"):
+            assert np.allclose(
+                getattr(a.superquadric, name), getattr(b.superquadric, name), rtol=1e-9, atol=1e-12
+            )
+
+
+def _fit_drawn_without_reuse(self, drawn):
+    import gtp.segmentation as segmentation
+
+    return segmentation.fit_superquadrics([self.points[members] for members in drawn], retry_poor=False)
