@@ -5,7 +5,7 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from gtp import tol
-from gtp.fitting import _Objective, fit_superquadric
+from gtp.fitting import _Objective, fit_superquadric, fit_superquadrics
 from gtp.superquadric import Superquadric
 
 from .conftest import random_superquadric, volume_iou
@@ -78,7 +78,7 @@ def central_differences(objective, x, h=1e-4):
     from steps h and h/2 (truncation error O(h^4), so it resolves the analytic one to ~1e-9)."""
 
     def once(step):
-        jac = np.empty((objective.points_t.shape[1], len(x)))
+        jac = np.empty((objective.points_t.shape[-1], len(x)))
         for j in range(len(x)):
             up, down = x.copy(), x.copy()
             up[j] += step
@@ -113,15 +113,15 @@ def test_analytic_jacobian_matches_central_differences(seed, e1, e2):
     x = np.concatenate(
         ([e1, e2], rng.uniform(0.1, 1.2, 3), rng.uniform(-np.pi, np.pi, 3), rng.uniform(-0.3, 0.3, 3))
     )
-    probe = _Objective(np.zeros((1, 3)), base)
-    sq = Superquadric(x[0:2], x[2:5], probe.rotation(x), x[8:11])
+    probe = _Objective(np.zeros((1, 1, 3)), base[None])
+    sq = Superquadric(x[0:2], x[2:5], probe.rotation(x[None])[0], x[8:11])
     near = sq.sample_surface(80, rng)
     near = sq.translation + (near - sq.translation) * rng.uniform(0.8, 1.25, (80, 1))  # off the surface
     anywhere = rng.uniform(-1.5, 1.5, (40, 3))
     points = np.concatenate((near, anywhere))
     points = points[floors_inactive(sq, points)]
     assert len(points) >= 20
-    objective = _Objective(points, base)
+    objective = _Objective(points[None], base[None])
     analytic = objective.jacobian(x).copy()
     numeric = central_differences(objective, x)
     column = np.abs(numeric).max(axis=0)
@@ -146,10 +146,32 @@ def test_surface_points_near_the_axis_have_zero_residual_and_a_true_jacobian():
     points = sq.surface_points_local(eta, omega)
     assert np.allclose(sq.inside_outside(points), 1.0)
     x = np.array([1.0, 0.1, 0.3, 0.5, 0.8, 0, 0, 0, 0, 0, 0])
-    objective = _Objective(points, np.eye(3))
+    objective = _Objective(points[None], np.eye(3)[None])
     residuals = objective.residuals(x).copy()
     analytic = objective.jacobian(x).copy()
     numeric = central_differences(objective, x)
     column = np.abs(numeric).max(axis=0)
     assert np.abs(residuals).max() < 1e-9, "points on the surface are fitted exactly"
     assert np.all(np.abs(analytic - numeric) <= 1e-5 * np.abs(numeric) + 1e-7 * column)
+
+
+def test_a_batch_of_fits_equals_the_fits_one_by_one():
+    # Segmentation fits its point sets in batches and relies on each result being the set's own fit:
+    # sets of different sizes (padded in the batch), an ambiguous-axis set and one that cannot be fitted.
+    rng = np.random.default_rng(5)
+    sets = [noisy_samples(random_superquadric(rng), rng, n=int(n)) for n in (60, 250, 149)]
+    sets.append(rng.normal(size=(200, 3)))  # a blob: its z axis is ambiguous, three frames are tried
+    sets.append(np.zeros((5, 3)))
+    for retry_poor in (False, True):
+        batch = fit_superquadrics(sets, retry_poor=retry_poor)
+        for points, together in zip(sets, batch, strict=True):
+            alone = fit_superquadric(points, retry_poor=retry_poor)
+            assert together.converged == alone.converged and together.n_points == alone.n_points
+            if alone.superquadric is None:
+                assert together.superquadric is None
+                continue
+            assert together.error == pytest.approx(alone.error, rel=1e-9)
+            for name in ("shape", "scale", "rotation", "translation"):
+                a, b = getattr(together.superquadric, name), getattr(alone.superquadric, name)
+                assert np.allclose(a, b, rtol=1e-9, atol=1e-12), name
+    assert fit_superquadrics([]) == []
