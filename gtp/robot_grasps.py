@@ -9,7 +9,7 @@ import numpy as np
 import trimesh
 
 from gtp import tol
-from gtp.grasps import DEFAULT_MU, Grasps, close_jaws, sample_grasp_candidates
+from gtp.grasps import DEFAULT_MU, Grasps, assign_grasps, close_jaws, sample_grasp_candidates
 from gtp.gripper import Gripper, get_gripper
 from gtp.poses import CollisionChecker, choose_poses, close_on_axes, grasp_centres
 from gtp.rays import RayCaster
@@ -95,46 +95,147 @@ def plan_robot_grasps(
     """
     gripper = get_gripper(gripper)
     start = time.perf_counter()
-    caster = caster or RayCaster(mesh)
-    checker = checker or CollisionChecker(mesh)
-    stats = dict.fromkeys(("candidates", "antipodal", "checked", "collision_rejected", "jaw_rejected"), 0)
-    kept: list[tuple[Grasps, np.ndarray, np.ndarray]] = []
-    total, posing = 0, 0.0
+    search = _PoseSearch(caster or RayCaster(mesh), checker or CollisionChecker(mesh), gripper, rolls)
+    kept: list[RobotGrasps] = []
+    total = 0
     for _ in range(max_rounds):
-        m = max(8 * n, 256)
-        valid, candidates = sample_grasp_candidates(
-            caster, m, gripper_width=gripper.max_opening, mu=mu, rng=rng, faces=faces
-        )
-        candidates = candidates.take(valid).best_first()
-        stats["candidates"] += m
-        stats["antipodal"] += len(candidates)
-        for chunk in np.array_split(np.arange(len(candidates)), max(1, len(candidates) // max(n, 32))):
-            if total >= 2 * n:
-                break
-            t0 = time.perf_counter()
-            found = candidates.take(chunk)
-            choice = choose_poses(checker, gripper, found.contacts, rolls=rolls)
-            landed = choice.collision_free & _landed_on_contacts(caster, gripper, choice.pose, found.contacts)
-            posing += time.perf_counter() - t0
-            stats["checked"] += len(found)
-            stats["collision_rejected"] += int((~choice.collision_free).sum())
-            stats["jaw_rejected"] += int((choice.collision_free & ~landed).sum())
-            kept.append((found.take(landed), choice.pose[landed], choice.clearance[landed]))
-            total += int(landed.sum())
+        candidates = search.sample(max(8 * n, 256), mu, rng, faces)
+        kept.append(search.pose(candidates, 2 * n - total, chunk=max(n, 32)))
+        total += len(kept[-1])
         if total >= 2 * n:
             break
-    grasps = Grasps.concatenate([g for g, _, _ in kept])
-    pose = np.concatenate([p for _, p, _ in kept]) if kept else np.zeros((0, 4, 4))
-    clearance = np.concatenate([c for _, _, c in kept]) if kept else np.zeros(0)
     t0 = time.perf_counter()
-    robust = robust_quality(caster, gripper, pose, mu, rng, model)
+    found = _with_robust_quality(search, _concatenate(kept), mu, rng, model)
     robust_s = time.perf_counter() - t0
-    order = np.lexsort((-grasps.quality, -robust))[:n]
-    result = RobotGrasps(grasps, pose, clearance, robust).take(order)
-    stats["kept"] = len(result)
+    result = found.take(_best_robust_first(found)[:n])
+    stats = {**search.stats, "kept": len(result)}
     done = time.perf_counter()
-    timing = {"poses": posing * 1e3, "robust": robust_s * 1e3, "total": (done - start) * 1e3}
+    timing = {"poses": search.seconds * 1e3, "robust": robust_s * 1e3, "total": (done - start) * 1e3}
     return RobotPlanResult(result, stats, timing)
+
+
+def plan_part_robot_grasps(
+    mesh: trimesh.Trimesh,
+    face_labels: np.ndarray,
+    per_part: int,
+    gripper: Gripper | str | None = None,
+    mu: float = DEFAULT_MU,
+    *,
+    rng: np.random.Generator,
+    caster: RayCaster | None = None,
+    checker: CollisionChecker | None = None,
+    model: RobustModel | None = None,
+    rolls: int = tol.ROLLS,
+    max_rounds: int = 8,
+) -> list[RobotGrasps]:
+    """Robot grasps per part (list index = part index), at most per_part each, best robust quality first.
+
+    As gtp.grasps.plan_part_grasps: candidates are drawn on the whole object (jaw 1 from the parts still
+    short of 2 per_part posed grasps) and assigned to the part holding both contacts, so the pose search
+    and the jaw check see the whole object. Robust quality is estimated once for every part's grasps.
+    """
+    face_labels = np.asarray(face_labels, dtype=np.int64)
+    p = int(face_labels.max()) + 1 if len(face_labels) else 0
+    search = _PoseSearch(caster or RayCaster(mesh), checker or CollisionChecker(mesh), gripper, rolls)
+    found: list[list[RobotGrasps]] = [[] for _ in range(p)]
+    counts = np.zeros(p, dtype=np.int64)
+    for _ in range(max_rounds):
+        short = np.flatnonzero(counts < 2 * per_part)
+        if len(short) == 0 or per_part <= 0:
+            break
+        faces = np.flatnonzero(np.isin(face_labels, short))
+        candidates = search.sample(max(8 * per_part * len(short), 256), mu, rng, faces)
+        owner = assign_grasps(candidates, face_labels)
+        for part in short:
+            posed = search.pose(
+                candidates.take(owner == part), 2 * per_part - int(counts[part]), chunk=max(per_part, 32)
+            )
+            found[part].append(posed)
+            counts[part] += len(posed)
+    merged = [_concatenate(f) for f in found]
+    robust = _with_robust_quality(search, _concatenate(merged), mu, rng, model).robust_quality
+    bounds = np.cumsum([0, *(len(g) for g in merged)])
+    out = []
+    for i, grasps in enumerate(merged):
+        scored = RobotGrasps(grasps.grasps, grasps.pose, grasps.clearance, robust[bounds[i] : bounds[i + 1]])
+        out.append(scored.take(_best_robust_first(scored)[:per_part]))
+    return out
+
+
+class _PoseSearch:
+    """Antipodal candidates on one mesh and their pose search for one gripper, with running stats."""
+
+    def __init__(
+        self, caster: RayCaster, checker: CollisionChecker, gripper: Gripper | str | None, rolls: int
+    ) -> None:
+        self.caster, self.checker, self.gripper, self.rolls = caster, checker, get_gripper(gripper), rolls
+        self.stats = dict.fromkeys(("candidates", "antipodal", "checked", "collision_rejected"), 0)
+        self.stats["jaw_rejected"] = 0
+        self.seconds = 0.0
+
+    def sample(self, m: int, mu: float, rng: np.random.Generator, faces: np.ndarray | None) -> Grasps:
+        """The valid antipodal pairs among m candidates, best quality first."""
+        valid, candidates = sample_grasp_candidates(
+            self.caster, m, gripper_width=self.gripper.max_opening, mu=mu, rng=rng, faces=faces
+        )
+        candidates = candidates.take(valid).best_first()
+        self.stats["candidates"] += m
+        self.stats["antipodal"] += len(candidates)
+        return candidates
+
+    def pose(self, candidates: Grasps, want: int, *, chunk: int) -> RobotGrasps:
+        """Up to about `want` of the candidates, in their order, with a collision-free pose that lands.
+
+        Candidates are searched in chunks of about `chunk` until `want` have been found; clearance is
+        that of the chosen pose and robust quality is left at 0 (see _with_robust_quality).
+        """
+        kept: list[RobotGrasps] = []
+        total = 0
+        for rows in np.array_split(np.arange(len(candidates)), max(1, len(candidates) // chunk)):
+            if total >= want or len(rows) == 0:
+                break
+            t0 = time.perf_counter()
+            found = candidates.take(rows)
+            choice = choose_poses(self.checker, self.gripper, found.contacts, rolls=self.rolls)
+            landed = choice.collision_free & _landed_on_contacts(
+                self.caster, self.gripper, choice.pose, found.contacts
+            )
+            self.seconds += time.perf_counter() - t0
+            self.stats["checked"] += len(found)
+            self.stats["collision_rejected"] += int((~choice.collision_free).sum())
+            self.stats["jaw_rejected"] += int((choice.collision_free & ~landed).sum())
+            k = int(landed.sum())
+            kept.append(
+                RobotGrasps(found.take(landed), choice.pose[landed], choice.clearance[landed], np.zeros(k))
+            )
+            total += k
+        return _concatenate(kept)
+
+
+def _concatenate(items: list[RobotGrasps]) -> RobotGrasps:
+    """The robot grasps of every item, in order."""
+    items = [g for g in items if len(g)]
+    if not items:
+        return RobotGrasps(Grasps.empty(), np.zeros((0, 4, 4)), np.zeros(0), np.zeros(0))
+    return RobotGrasps(
+        Grasps.concatenate([g.grasps for g in items]),
+        np.concatenate([g.pose for g in items]),
+        np.concatenate([g.clearance for g in items]),
+        np.concatenate([g.robust_quality for g in items]),
+    )
+
+
+def _with_robust_quality(
+    search: _PoseSearch, found: RobotGrasps, mu: float, rng: np.random.Generator, model: RobustModel | None
+) -> RobotGrasps:
+    """The grasps with robust quality estimated at their poses, all in one ray batch."""
+    robust = robust_quality(search.caster, search.gripper, found.pose, mu, rng, model)
+    return RobotGrasps(found.grasps, found.pose, found.clearance, robust)
+
+
+def _best_robust_first(found: RobotGrasps) -> np.ndarray:
+    """(k,) int order: best robust quality first, quality breaking ties."""
+    return np.lexsort((-found.grasps.quality, -found.robust_quality))
 
 
 @dataclass(frozen=True)
