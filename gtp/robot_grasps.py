@@ -11,7 +11,7 @@ import trimesh
 from gtp import tol
 from gtp.grasps import DEFAULT_MU, Grasps, assign_grasps, close_jaws, sample_grasp_candidates
 from gtp.gripper import Gripper, get_gripper
-from gtp.poses import CollisionChecker, choose_poses, close_on_axes, grasp_centres
+from gtp.poses import CollisionChecker, PoseChoice, choose_poses, close_on_axes, grasp_centres
 from gtp.rays import RayCaster
 from gtp.robust import RobustModel, robust_quality
 
@@ -71,6 +71,25 @@ def _landed_on_contacts(
     near1 = np.linalg.norm(np.nan_to_num(c1, nan=np.inf) - contacts[:, 0], axis=1) <= limit
     near2 = np.linalg.norm(np.nan_to_num(c2, nan=np.inf) - contacts[:, 1], axis=1) <= limit
     return closed & near1 & near2
+
+
+def pose_contacts(
+    caster: RayCaster,
+    checker: CollisionChecker,
+    gripper: Gripper,
+    contacts: np.ndarray,
+    *,
+    rolls: int = tol.ROLLS,
+) -> tuple[PoseChoice, np.ndarray]:
+    """The PoseChoice of (k, 2, 3) contact pairs and (k,) bool: collision-free and the jaws land on them.
+
+    Landing: closing the jaws along the chosen pose meets exactly the contacts, no other material first.
+    """
+    contacts = np.asanyarray(contacts, dtype=np.float64).reshape(-1, 2, 3)
+    choice = choose_poses(checker, gripper, contacts, rolls=rolls)
+    if len(contacts) == 0:
+        return choice, np.zeros(0, dtype=bool)
+    return choice, choice.collision_free & _landed_on_contacts(caster, gripper, choice.pose, contacts)
 
 
 def plan_robot_grasps(
@@ -196,9 +215,8 @@ class _PoseSearch:
                 break
             t0 = time.perf_counter()
             found = candidates.take(rows)
-            choice = choose_poses(self.checker, self.gripper, found.contacts, rolls=self.rolls)
-            landed = choice.collision_free & _landed_on_contacts(
-                self.caster, self.gripper, choice.pose, found.contacts
+            choice, landed = pose_contacts(
+                self.caster, self.checker, self.gripper, found.contacts, rolls=self.rolls
             )
             self.seconds += time.perf_counter() - t0
             self.stats["checked"] += len(found)

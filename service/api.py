@@ -6,7 +6,7 @@ from fastapi import FastAPI
 
 from service.limits import UploadLimit
 from service.problems import add_problem_handlers
-from service.routes import compute, health, store
+from service.routes import compute, grasps, health, store
 from service.settings import Settings
 from service.usecases import Service
 
@@ -24,6 +24,6 @@ def create_app(settings: Settings | None = None, service: Service | None = None)
     app.state.service = service
     app.add_middleware(UploadLimit, max_bytes=service.settings.max_upload_bytes)
     add_problem_handlers(app)
-    for router in (health.router, store.router, compute.router):
+    for router in (health.router, store.router, compute.router, grasps.router):
         app.include_router(router)
     return app

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import hmac
-from typing import Annotated
+from typing import Annotated, Literal
 
 from fastapi import Depends, File, Form, Request, UploadFile
 
@@ -18,8 +18,22 @@ MeshField = Annotated[UploadFile, File(description="the mesh file: .stl .obj .pl
 FormatField = Annotated[
     str | None, Form(alias="format", description="mesh format when the file name has no extension")
 ]
-WidthField = Annotated[float, Form(gt=0, le=2.0, description="largest jaw opening, metres")]
+WidthField = Annotated[
+    float | None,
+    Form(gt=0, le=2.0, description="largest jaw opening, metres; overrides the gripper's (default 0.085)"),
+]
 MuField = Annotated[float, Form(gt=0, le=10.0, description="Coulomb friction coefficient")]
+GripperField = Annotated[
+    str | None,
+    Form(
+        description="a preset name (GET /grippers: 'franka', 'robotiq-2f85') or a JSON object describing "
+        "a parallel-jaw gripper; default robotiq-2f85"
+    ),
+]
+RankByField = Annotated[
+    Literal["quality", "robust_quality"],
+    Form(description="order of the returned grasps: 'quality' (v1 order) or 'robust_quality'"),
+]
 
 
 def get_service(request: Request) -> Service:

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Literal
+from typing import Any, Literal
 
 from pydantic import BaseModel, Field
 
@@ -18,15 +18,37 @@ class SuperquadricOut(BaseModel):
     translation: Vec3
 
 
+Pose = list[list[float]]
+
+
 class GraspOut(BaseModel):
     contacts: list[Vec3]
     normals: list[Vec3]
     width: float
     quality: float
+    pose: Pose | None = Field(
+        None,
+        description="v2: the gripper frame in the mesh frame, 4x4 by rows (z approach, x closing through "
+        "both contacts, grasp centre at their midpoint); the opened gripper there misses the object",
+    )
+    approach: Vec3 | None = Field(None, description="v2: the approach direction, the pose's z axis")
+    robust_quality: float | None = Field(
+        None, description="v2: probability of force closure under pose and friction noise, in [0, 1]"
+    )
+    collision_free: bool | None = Field(None, description="v2: the opened gripper at pose misses the object")
+
+
+GripperLabel = str | dict[str, Any] | None
 
 
 class StoredGraspOut(GraspOut):
     id: int
+    clearance: float | None = Field(
+        None, description="v2: lower bound on the opened gripper's distance to the object, metres"
+    )
+    gripper: GripperLabel = Field(
+        None, description="v2: the gripper the grasp was planned for: a preset name or its JSON object"
+    )
 
 
 class ObjectOut(BaseModel):
@@ -83,10 +105,75 @@ class PlanStats(BaseModel):
     timing_ms: dict[str, float]
 
 
+class RobotPlanStats(PlanStats):
+    antipodal: int = Field(description="antipodal candidate pairs among those attempted")
+    collision_rejected: int = Field(description="antipodal pairs with no collision-free approach")
+    jaw_rejected: int = Field(
+        description="pairs with a free approach whose jaws, closed along it, meet other material first"
+    )
+
+
 class PlanOut(BaseModel):
     grasps: list[GraspOut]
-    stats: PlanStats
+    stats: RobotPlanStats
     watertight: bool
+
+
+class GripperBoxOut(BaseModel):
+    name: str
+    extents: Vec3
+    centre: Vec3 = Field(description="box centre in the gripper frame")
+
+
+class GripperOut(BaseModel):
+    name: str
+    max_opening: float
+    finger_thickness: float
+    finger_width: float
+    finger_z: list[float]
+    palm_min: Vec3
+    palm_max: Vec3
+    centre_depth: float
+    boxes_at_max_opening: list[GripperBoxOut]
+
+
+class GrippersOut(BaseModel):
+    default: str
+    grippers: list[GripperOut]
+
+
+class EvaluatedGraspOut(BaseModel):
+    pose: Pose
+    contacts: list[Vec3] | None = Field(description="where the closing jaws meet the surface; null: nothing")
+    normals: list[Vec3] | None
+    width: float
+    collision_free: bool
+    quality: float
+    robust_quality: float
+    valid: bool
+
+
+class EvaluateOut(BaseModel):
+    grasps: list[EvaluatedGraspOut]
+    watertight: bool
+
+
+class ExportGraspOut(BaseModel):
+    id: int
+    part_id: int
+    part_index: int
+    pose: Pose | None
+    contacts: list[Vec3]
+    normals: list[Vec3]
+    width: float
+    quality: float
+    robust_quality: float | None
+    gripper: GripperLabel
+
+
+class ExportOut(BaseModel):
+    object: ObjectOut
+    grasps: list[ExportGraspOut]
 
 
 class MatchOut(BaseModel):
@@ -133,6 +220,10 @@ class TransferGraspOut(GraspOut):
 class TransferStats(PlanStats):
     faithful: int = Field(description="valid transferred grasps within the fidelity limits")
     planned: int = Field(description="grasps planned on the query to top up parts that got too few")
+    collision_rejected: int = Field(description="landed grasps with no collision-free pose on the query")
+    jaw_rejected: int = Field(
+        description="landed grasps whose jaws, closed along the free pose, meet other material first"
+    )
 
 
 class TransferOut(BaseModel):

@@ -9,22 +9,27 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import trimesh
 from sqlalchemy.orm import Session
 
 from gtp import tol
-from gtp.grasps import DEFAULT_GRIPPER_WIDTH, DEFAULT_MU, Grasps, assign_grasps, plan_grasps
+from gtp.grasps import DEFAULT_MU, Grasps, assign_grasps
+from gtp.gripper import Gripper
+from gtp.poses import CollisionChecker
 from gtp.ranking import SHORTLIST_FACTOR, fit_share, rank_candidates
 from gtp.rays import RayCaster
 from gtp.registration import PartAlignment
+from gtp.robot_grasps import RobotGrasps, plan_robot_grasps, pose_contacts
+from gtp.robust import robust_quality
 from gtp.segmentation import Part, Segmentation, segment_mesh
 from gtp.similarity import occupancy_bits, part_size, rank_parts
 from gtp.superquadric import Superquadric
 from gtp.transfer import METHODS, transfer_grasps
 from service.errors import InvalidInput
+from service.grippers import resolve_gripper
 from service.store import repositories
 from service.usecases import Service
 
@@ -42,6 +47,8 @@ TRANSFERRED, ADAPTED, PLANNED = range(3)
 # query part, or fewer than POOR_FIT of its grasps fit the gripper once mapped onto it.
 SIZE_MISMATCH = 2.0
 POOR_FIT = 0.5
+# What orders the returned grasps (form field rank_by); quality breaks ties.
+RANK_BY = ("quality", "robust_quality")
 
 
 @dataclass(frozen=True)
@@ -85,8 +92,12 @@ class TransferOutcome:
     source_part_id  : (k,) int stored part id, -1 for planned grasps
     source_grasp_id : (k,) int stored grasp id, -1 for planned grasps
     turn_deg, shift_m : (k,) float fidelity against the source grasp as mapped, NaN for planned grasps
-    attempted       : stored grasps carried over; valid: those that came out valid; faithful: those
-                      valid within the fidelity limits
+    pose            : (k, 4, 4) float collision-free mesh_from_gripper pose of each grasp for the gripper
+    robust_quality  : (k,) float in [0, 1]
+    attempted       : stored grasps carried over; valid: those that came out valid with a collision-free
+                      pose whose jaws land on them; faithful: those valid within the fidelity limits
+    collision_rejected : landed grasps with no collision-free pose on the query; jaw_rejected: those
+                      whose jaws, closed along the free pose, meet other material first
     """
 
     segmentation: Segmentation
@@ -98,9 +109,13 @@ class TransferOutcome:
     source_grasp_id: np.ndarray
     turn_deg: np.ndarray
     shift_m: np.ndarray
+    pose: np.ndarray
+    robust_quality: np.ndarray
     attempted: int
     valid: int
     faithful: int
+    collision_rejected: int
+    jaw_rejected: int
     timing_ms: dict[str, float] = field(default_factory=dict)
 
     @property
@@ -129,7 +144,8 @@ class _Ranked:
 
 @dataclass(frozen=True)
 class _Found:
-    """A batch of k returned grasps with where each came from."""
+    """A batch of k returned grasps with where each came from; pose (k, 4, 4) and robust_quality (k,)
+    are NaN until the grasps are posed on the query."""
 
     grasps: Grasps
     query_part: np.ndarray
@@ -138,19 +154,27 @@ class _Found:
     source_grasp_id: np.ndarray
     turn_deg: np.ndarray
     shift_m: np.ndarray
+    pose: np.ndarray
+    robust_quality: np.ndarray
 
     @classmethod
-    def planned(cls, grasps: Grasps, part: int) -> _Found:
-        k = len(grasps)
+    def planned(cls, robot: RobotGrasps, part: int) -> _Found:
+        k = len(robot)
         none = np.full(k, -1, dtype=np.int64)
         nan = np.full(k, np.nan)
-        return cls(grasps, np.full(k, part), np.full(k, PLANNED), none, none, nan, nan)
+        return cls(
+            robot.grasps, np.full(k, part), np.full(k, PLANNED), none, none, nan, nan, robot.pose,
+            robot.robust_quality,
+        )  # fmt: skip
 
     @classmethod
     def concatenate(cls, items: list[_Found]) -> _Found:
         if not items:
             empty = np.zeros(0, dtype=np.int64)
-            return cls(Grasps.empty(), empty, empty, empty, empty, np.zeros(0), np.zeros(0))
+            return cls(
+                Grasps.empty(), empty, empty, empty, empty, np.zeros(0), np.zeros(0), np.zeros((0, 4, 4)),
+                np.zeros(0),
+            )  # fmt: skip
         return cls(
             Grasps.concatenate([f.grasps for f in items]),
             *(np.concatenate([getattr(f, name) for f in items]) for name in _FOUND_ARRAYS),
@@ -160,7 +184,10 @@ class _Found:
         return _Found(self.grasps.take(index), *(getattr(self, name)[index] for name in _FOUND_ARRAYS))
 
 
-_FOUND_ARRAYS = ("query_part", "origin", "source_part_id", "source_grasp_id", "turn_deg", "shift_m")
+_FOUND_ARRAYS = (
+    "query_part", "origin", "source_part_id", "source_grasp_id", "turn_deg", "shift_m", "pose",
+    "robust_quality",
+)  # fmt: skip
 
 
 class _Clock:
@@ -185,22 +212,29 @@ def transfer_mesh(
     *,
     top_k: int = 3,
     max_grasps: int = 100,
-    gripper_width: float = DEFAULT_GRIPPER_WIDTH,
+    gripper: Gripper | str | None = None,
+    gripper_width: float | None = None,
     mu: float = DEFAULT_MU,
     exclude_object_ids: Iterable[int] = (),
     method: str = DEFAULT_METHOD,
     seed: int | None = None,
     min_grasps_per_part: int = MIN_GRASPS_PER_PART,
+    rank_by: str = "quality",
 ) -> TransferOutcome:
-    """Grasps for the mesh from the stored parts most similar to each of its parts.
+    """Grasps for the mesh from the stored parts most similar to each of its parts, posed for the gripper.
 
-    A query part left with fewer than min_grasps_per_part valid grasps (nothing matched, or too few
-    landed) is topped up with grasps planned directly on it, as is the response when it would hold
-    fewer than min(max_grasps, MIN_GRASPS_PER_RESPONSE); planned grasps count in neither attempted
-    nor valid.
+    Every landed grasp is given a collision-free pose for the query's gripper (whatever gripper the
+    stored grasps were planned for) and kept only if one exists and the jaws land on it. A query part
+    left with fewer than min_grasps_per_part (nothing matched, or too few landed) is topped up with robot
+    grasps planned directly on it, as is the response when it would hold fewer than
+    min(max_grasps, MIN_GRASPS_PER_RESPONSE); planned grasps count in neither attempted nor valid.
+    gripper: Gripper, preset name or JSON text (default robotiq-2f85); gripper_width overrides its opening.
     """
     if method not in METHODS:
         raise InvalidInput(f"method {method!r} is not known; use one of {', '.join(METHODS)}")
+    if rank_by not in RANK_BY:
+        raise InvalidInput(f"rank_by {rank_by!r} is not known; use one of {', '.join(RANK_BY)}")
+    hand = resolve_gripper(gripper, gripper_width)
     seed = service.settings.seed if seed is None else seed
     clock = _Clock()
     segmentation = segment_mesh(mesh, seed=seed)
@@ -209,29 +243,54 @@ def transfer_mesh(
     with service.db.read() as session:
         shortlists = _shortlist(service, session, segmentation, top_k, method, excluded)
         stored = _load_sources(session, {i for s in shortlists for i, _ in s})
-    ranked = _rank(segmentation, shortlists, stored, top_k, method, gripper_width)
+    ranked = _rank(segmentation, shortlists, stored, top_k, method, hand.max_opening)
     matches = [
         [_match_of(part, r, stored[r.part_id]) for r in rs]
         for part, rs in zip(segmentation.parts, ranked, strict=True)
     ]
     clock.lap("match")
-    caster = RayCaster(mesh)  # one BVH of the query, shared by every transfer and plan below
-    carried, attempted = _carry_over(
-        mesh, caster, segmentation, ranked, stored, gripper_width=gripper_width, mu=mu, method=method
+    # One BVH of the query for rays and one for collisions, shared by every transfer and plan below.
+    caster, checker = RayCaster(mesh), CollisionChecker(mesh)
+    landed, attempted = _carry_over(
+        mesh, caster, segmentation, ranked, stored, gripper_width=hand.max_opening, mu=mu, method=method
     )
     clock.lap("transfer")
+    carried, rejected = _pose_on_query(caster, checker, hand, landed, mu, np.random.default_rng(seed))
+    clock.lap("pose")
     wanted = min(max_grasps, MIN_GRASPS_PER_RESPONSE)
     planned = _top_up(
-        mesh, caster, segmentation, carried, min_grasps_per_part, wanted, gripper_width, mu, seed
+        mesh, caster, checker, segmentation, carried, min_grasps_per_part, wanted, hand, mu, seed
     )
     clock.lap("plan")
-    found = _select(_Found.concatenate([carried, planned]), max_grasps, min_grasps_per_part)
+    found = _Found.concatenate([carried, planned])
+    score = found.robust_quality if rank_by == "robust_quality" else found.grasps.quality
+    found = _select(found, max_grasps, min_grasps_per_part, score)
     valid = len(carried.grasps)
     faithful = int(np.sum(carried.origin == TRANSFERRED))
     return TransferOutcome(
         segmentation, matches, found.grasps, found.query_part, found.origin, found.source_part_id,
-        found.source_grasp_id, found.turn_deg, found.shift_m, attempted, valid, faithful, clock.total(),
+        found.source_grasp_id, found.turn_deg, found.shift_m, found.pose, found.robust_quality, attempted,
+        valid, faithful, *rejected, clock.total(),
     )  # fmt: skip
+
+
+def _pose_on_query(
+    caster: RayCaster,
+    checker: CollisionChecker,
+    gripper: Gripper,
+    landed: _Found,
+    mu: float,
+    rng: np.random.Generator,
+) -> tuple[_Found, tuple[int, int]]:
+    """The landed grasps that have a collision-free pose whose jaws land on them, posed and with robust
+    quality; and (collision rejected, jaw rejected) counts."""
+    choice, ok = pose_contacts(caster, checker, gripper, landed.grasps.contacts)
+    collision = int((~choice.collision_free).sum())
+    jaw = int((choice.collision_free & ~ok).sum())
+    kept = landed.take(ok)
+    pose = choice.pose[ok]
+    robust = robust_quality(caster, gripper, pose, mu, rng)
+    return replace(kept, pose=pose, robust_quality=robust), (collision, jaw)
 
 
 def _shortlist(
@@ -360,6 +419,8 @@ def _carry_over(
                     source.grasp_ids[carried.source_index],
                     carried.turn_deg,
                     carried.shift_m,
+                    np.full((k, 4, 4), np.nan),
+                    np.full(k, np.nan),
                 )
             )
     return _Found.concatenate(found), attempted
@@ -368,15 +429,16 @@ def _carry_over(
 def _top_up(
     mesh: trimesh.Trimesh,
     caster: RayCaster,
+    checker: CollisionChecker,
     segmentation: Segmentation,
     carried: _Found,
     per_part: int,
     wanted: int,
-    gripper_width: float,
+    gripper: Gripper,
     mu: float,
     seed: int,
 ) -> _Found:
-    """Grasps planned on each query part still short of per_part valid grasps, and on the parts by
+    """Robot grasps planned on each query part still short of per_part valid grasps, and on the parts by
     area while the response would hold fewer than `wanted`; each keeps both contacts on its part."""
     counts = np.bincount(carried.query_part, minlength=len(segmentation.parts))
     rng = np.random.default_rng(seed)
@@ -387,32 +449,19 @@ def _top_up(
         need = max(per_part - int(counts[part.index]), wanted - total, 0)
         if part.n_faces == 0 or need == 0:
             continue
-        mine = _plan_on_part(mesh, caster, segmentation, part, need, gripper_width, mu, rng)
+        result = plan_robot_grasps(
+            mesh, need, gripper, mu, rng=rng, caster=caster, checker=checker, faces=part.face_indices
+        )
+        mine = result.grasps.take(assign_grasps(result.grasps.grasps, segmentation.face_labels) == part.index)
         planned.append(_Found.planned(mine, part.index))
         total += len(mine)
     return _Found.concatenate(planned)
 
 
-def _plan_on_part(
-    mesh: trimesh.Trimesh,
-    caster: RayCaster,
-    segmentation: Segmentation,
-    part: Part,
-    n: int,
-    gripper_width: float,
-    mu: float,
-    rng: np.random.Generator,
-) -> Grasps:
-    """Up to n valid grasps planned on the whole mesh with both contacts on the part, best first."""
-    result = plan_grasps(
-        mesh, n, gripper_width=gripper_width, mu=mu, rng=rng, caster=caster, faces=part.face_indices
-    )
-    return result.grasps.take(assign_grasps(result.grasps, segmentation.face_labels) == part.index)
-
-
-def _select(found: _Found, max_grasps: int, per_part: int) -> _Found:
-    """At most max_grasps of the found grasps, best quality first, keeping each part's best per_part."""
-    order = np.argsort(-found.grasps.quality, kind="stable")
+def _select(found: _Found, max_grasps: int, per_part: int, score: np.ndarray) -> _Found:
+    """At most max_grasps of the found grasps, best (k,) score first (quality breaks ties), keeping each
+    part's best per_part."""
+    order = np.lexsort((-found.grasps.quality, -score))
     rank_in_part = np.zeros(len(order), dtype=np.int64)
     seen: dict[int, int] = {}
     for position, row in enumerate(order):
@@ -420,6 +469,6 @@ def _select(found: _Found, max_grasps: int, per_part: int) -> _Found:
         rank_in_part[position] = seen.get(part, 0)
         seen[part] = rank_in_part[position] + 1
     reserved = rank_in_part < per_part
-    # Reserved rows first (each part's best), then the rest; the response is then ordered by quality.
+    # Reserved rows first (each part's best), then the rest; the response is then ordered by score.
     chosen = np.concatenate([order[reserved], order[~reserved]])[:max_grasps]
-    return found.take(chosen[np.argsort(-found.grasps.quality[chosen], kind="stable")])
+    return found.take(chosen[np.lexsort((-found.grasps.quality[chosen], -score[chosen]))])

@@ -24,7 +24,8 @@ from service.store import Database, repositories
 from service.store.models import ObjectRow, PartRow
 
 if TYPE_CHECKING:
-    from gtp.grasps import PlanResult
+    from gtp.gripper import Gripper
+    from gtp.robot_grasps import RobotPlanResult
     from gtp.segmentation import Segmentation
 
 log = logging.getLogger("gtp.service")
@@ -83,12 +84,12 @@ def segment(service: Service, mesh: trimesh.Trimesh) -> Segmentation:
     return segment_mesh(mesh, seed=service.settings.seed)
 
 
-def plan(service: Service, mesh: trimesh.Trimesh, n: int, *, gripper_width: float, mu: float) -> PlanResult:
-    """PlanResult of direct planning of n grasps on the whole mesh."""
-    from gtp.grasps import plan_grasps
+def plan(service: Service, mesh: trimesh.Trimesh, n: int, *, gripper: Gripper, mu: float) -> RobotPlanResult:
+    """RobotPlanResult of direct planning of n robust, collision-free grasps on the whole mesh."""
+    from gtp.robot_grasps import plan_robot_grasps
 
     rng = np.random.default_rng(service.settings.seed)
-    return plan_grasps(mesh, n, gripper_width=gripper_width, mu=mu, rng=rng)
+    return plan_robot_grasps(mesh, n, gripper, mu, rng=rng)
 
 
 # ---- objects and parts --------------------------------------------------------------------------
@@ -108,16 +109,22 @@ def store_object(
     name: str,
     category: str | None,
     grasps_per_part: int,
-    gripper_width: float,
+    gripper_width: float | None = None,
     mu: float,
+    gripper: Gripper | str | None = None,
 ) -> StoredObject:
-    """Segment the mesh, plan grasps per part and store it all in one transaction.
+    """Segment the mesh, plan robot grasps per part for the gripper and store it all in one transaction.
+
+    gripper: a Gripper, preset name or JSON text (default robotiq-2f85); gripper_width overrides its opening.
 
     The same bytes again give the stored object back. The expensive work runs outside the write
     lock; the write re-checks the sha256 under the lock (SQLite) or relies on the unique index (Postgres).
     """
-    from gtp.grasps import plan_part_grasps
+    from gtp.robot_grasps import plan_part_robot_grasps
     from gtp.similarity import occupancy_bits
+    from service.grippers import gripper_label, resolve_gripper
+
+    gripper = resolve_gripper(gripper, gripper_width)
 
     sha256 = hashlib.sha256(data).hexdigest()
     with service.db.read() as session:
@@ -128,9 +135,7 @@ def store_object(
     mesh = loaded.mesh
     segmentation = segment(service, mesh)
     rng = np.random.default_rng(service.settings.seed)
-    per_part = plan_part_grasps(
-        mesh, segmentation.face_labels, grasps_per_part, gripper_width=gripper_width, mu=mu, rng=rng
-    )
+    per_part = plan_part_robot_grasps(mesh, segmentation.face_labels, grasps_per_part, gripper, mu, rng=rng)
     new_parts = [
         repositories.NewPart(
             index=part.index,
@@ -138,7 +143,11 @@ def store_object(
             face_indices=part.face_indices,
             points=part.points,
             occupancy=occupancy_bits(part.superquadric),
-            grasps=per_part[part.index],
+            grasps=per_part[part.index].grasps,
+            pose=per_part[part.index].pose,
+            robust_quality=per_part[part.index].robust_quality,
+            clearance=per_part[part.index].clearance,
+            gripper=gripper_label(gripper),
         )
         for part in segmentation.parts
     ]
@@ -210,8 +219,11 @@ def health(service: Service) -> dict[str, object]:
 
 
 # ---- bulk loading -------------------------------------------------------------------------------
-def load_demo(service: Service) -> list[StoredObject]:
-    """Store the demo catalog through the same path as POST /parts; nothing new on a re-run."""
+def load_demo(service: Service, gripper: Gripper | str | None = None) -> list[StoredObject]:
+    """Store the demo catalog through the same path as POST /parts; nothing new on a re-run.
+
+    gripper: the one its grasps are planned for (default robotiq-2f85, 0.085 opening).
+    """
     from gtp.catalog import demo_catalog
 
     stored = []
@@ -226,8 +238,8 @@ def load_demo(service: Service) -> list[StoredObject]:
                 name=item.name,
                 category=item.category,
                 grasps_per_part=service.settings.grasps_per_part,
-                gripper_width=0.085,
                 mu=0.5,
+                gripper=gripper,
             )
         )
     return stored

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from typing import Any
 
 import numpy as np
@@ -23,6 +24,17 @@ def grasp_views(grasps: Any) -> list[dict[str, Any]]:
         {"contacts": c, "normals": n, "width": w, "quality": q}
         for c, n, w, q in zip(contacts, normals, width, quality, strict=True)
     ]
+
+
+def posed_grasp_views(grasps: Any, pose: np.ndarray, robust: np.ndarray) -> list[dict[str, Any]]:
+    """One v2 JSON grasp per row: a gtp Grasps with (k, 4, 4) collision-free poses and (k,) robust quality."""
+    views = grasp_views(grasps)
+    for view, p, r in zip(views, pose.tolist(), robust.tolist(), strict=True):
+        view["pose"] = p
+        view["approach"] = [row[2] for row in p[:3]]
+        view["robust_quality"] = r
+        view["collision_free"] = True
+    return views
 
 
 def object_view(row: ObjectRow) -> dict[str, Any]:
@@ -68,6 +80,12 @@ def part_detail_view(row: PartRow) -> dict[str, Any]:
             "normals": np.reshape(g.normals, (2, 3)).tolist(),
             "width": g.width,
             "quality": g.quality,
+            "pose": None if g.pose is None else np.reshape(g.pose, (4, 4)).tolist(),
+            "approach": None if g.pose is None else np.reshape(g.pose, (4, 4))[:3, 2].tolist(),
+            "collision_free": None if g.pose is None else True,
+            "robust_quality": g.robust_quality,
+            "clearance": g.clearance,
+            "gripper": gripper_view(g.gripper),
         }
         for g in row.grasps
     ]
@@ -85,16 +103,59 @@ def segment_view(segmentation: Any, watertight: bool) -> dict[str, Any]:
     }
 
 
-def plan_view(result: Any, watertight: bool) -> dict[str, Any]:
+def plan_view(result: Any, watertight: bool, rank_by: str = "quality") -> dict[str, Any]:
+    """POST /grasps: a gtp RobotPlanResult, ordered by rank_by ('quality' or 'robust_quality')."""
+    robot = result.grasps
+    key = robot.robust_quality if rank_by == "robust_quality" else robot.grasps.quality
+    robot = robot.take(np.lexsort((-robot.grasps.quality, -key)))
+    stats = result.stats
     return {
-        "grasps": grasp_views(result.grasps),
+        "grasps": posed_grasp_views(robot.grasps, robot.pose, robot.robust_quality),
         "stats": {
-            "attempted": int(result.attempted),
-            "valid": len(result.grasps),
+            "attempted": int(stats["candidates"]),
+            "valid": len(robot),
+            "antipodal": int(stats["antipodal"]),
+            "collision_rejected": int(stats["collision_rejected"]),
+            "jaw_rejected": int(stats["jaw_rejected"]),
             "timing_ms": result.timing_ms,
         },
         "watertight": watertight,
     }
+
+
+def gripper_view(label: str | None) -> str | dict[str, Any] | None:
+    """A stored gripper label as JSON: the preset's name, or the custom gripper's object."""
+    return json.loads(label) if label is not None and label.startswith("{") else label
+
+
+def gripper_detail_view(gripper: Any) -> dict[str, Any]:
+    """A gripper with its geometry (GET /grippers)."""
+    extents, transforms = gripper.collision_geometry()
+    boxes = [
+        {"name": name, "extents": e.tolist(), "centre": t[:3, 3].tolist()}
+        for name, e, t in zip(("finger -x", "finger +x", "palm"), extents, transforms, strict=True)
+    ]
+    return {**gripper.to_dict(), "boxes_at_max_opening": boxes}
+
+
+def evaluation_view(evaluation: Any, watertight: bool) -> dict[str, Any]:
+    """POST /grasps/evaluate: one entry per given pose, in order."""
+    grasps = []
+    for i, contacts in enumerate(evaluation.contact_list()):
+        closed = contacts is not None
+        grasps.append(
+            {
+                "pose": evaluation.pose[i].tolist(),
+                "contacts": contacts.tolist() if closed else None,
+                "normals": evaluation.normals[i].tolist() if closed else None,
+                "width": float(evaluation.width[i]),
+                "collision_free": bool(evaluation.collision_free[i]),
+                "quality": float(evaluation.quality[i]),
+                "robust_quality": float(evaluation.robust_quality[i]),
+                "valid": bool(evaluation.valid[i]),
+            }
+        )
+    return {"grasps": grasps, "watertight": watertight}
 
 
 def transfer_view(outcome: TransferOutcome, watertight: bool) -> dict[str, Any]:
@@ -118,7 +179,7 @@ def transfer_view(outcome: TransferOutcome, watertight: bool) -> dict[str, Any]:
         }
         for p, matches in zip(outcome.segmentation.parts, outcome.matches, strict=True)  # type: ignore[attr-defined]
     ]
-    grasps = grasp_views(outcome.grasps)
+    grasps = posed_grasp_views(outcome.grasps, outcome.pose, outcome.robust_quality)
     for g, q, o, sp, sg, turn, shift in zip(
         grasps,
         outcome.query_part.tolist(),
@@ -140,6 +201,8 @@ def transfer_view(outcome: TransferOutcome, watertight: bool) -> dict[str, Any]:
         "valid": outcome.valid,
         "faithful": outcome.faithful,
         "planned": int(np.sum(outcome.origin == PLANNED)),
+        "collision_rejected": outcome.collision_rejected,
+        "jaw_rejected": outcome.jaw_rejected,
         "timing_ms": outcome.timing_ms,
     }
     return {"parts": parts, "grasps": grasps, "stats": stats, "watertight": watertight}

@@ -7,7 +7,17 @@ from typing import Annotated
 from fastapi import APIRouter, Form
 
 from service import transfer, usecases, views
-from service.deps import FormatField, MeshField, MuField, Svc, WidthField, load_upload
+from service.deps import (
+    FormatField,
+    GripperField,
+    MeshField,
+    MuField,
+    RankByField,
+    Svc,
+    WidthField,
+    load_upload,
+)
+from service.grippers import resolve_gripper
 from service.problems import PROBLEMS
 from service.schemas import PlanOut, SegmentOut, TransferOut
 
@@ -26,14 +36,17 @@ def post_grasps(
     svc: Svc,
     mesh: MeshField,
     n: Annotated[int, Form(ge=1, le=4096)] = 64,
-    gripper_width: WidthField = 0.085,
+    gripper: GripperField = None,
+    gripper_width: WidthField = None,
     mu: MuField = 0.5,
+    rank_by: RankByField = "quality",
     file_format: FormatField = None,
 ) -> dict:
-    """Grasps planned directly on the whole mesh, best quality first."""
+    """Robust, collision-free grasps for the gripper planned directly on the whole mesh, best first."""
+    hand = resolve_gripper(gripper, gripper_width)
     _, loaded = load_upload(svc, mesh, file_format)
-    result = usecases.plan(svc, loaded.mesh, n, gripper_width=gripper_width, mu=mu)
-    return views.plan_view(result, loaded.watertight)
+    result = usecases.plan(svc, loaded.mesh, n, gripper=hand, mu=mu)
+    return views.plan_view(result, loaded.watertight, rank_by)
 
 
 @router.post("/transfer", response_model=TransferOut)
@@ -42,8 +55,10 @@ def post_transfer(
     mesh: MeshField,
     top_k: Annotated[int, Form(ge=1, le=100)] = 3,
     max_grasps: Annotated[int, Form(ge=1, le=10_000)] = 100,
-    gripper_width: WidthField = 0.085,
+    gripper: GripperField = None,
+    gripper_width: WidthField = None,
     mu: MuField = 0.5,
+    rank_by: RankByField = "quality",
     exclude_object_id: Annotated[list[int] | None, Form()] = None,
     method: Annotated[
         str,
@@ -54,16 +69,18 @@ def post_transfer(
     ] = "gtp",
     file_format: FormatField = None,
 ) -> dict:
-    """Grasps for the mesh carried over from the most similar stored parts."""
+    """Grasps for the mesh carried over from the most similar stored parts, posed for the gripper."""
+    hand = resolve_gripper(gripper, gripper_width)
     _, loaded = load_upload(svc, mesh, file_format)
     outcome = transfer.transfer_mesh(
         svc,
         loaded.mesh,
         top_k=top_k,
         max_grasps=max_grasps,
-        gripper_width=gripper_width,
+        gripper=hand,
         mu=mu,
         exclude_object_ids=exclude_object_id or (),
         method=method,
+        rank_by=rank_by,
     )
     return views.transfer_view(outcome, loaded.watertight)

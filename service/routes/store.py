@@ -7,7 +7,17 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, Form, Query, Response
 
 from service import usecases, views
-from service.deps import FormatField, MeshField, MuField, Svc, WidthField, load_upload, require_key
+from service.deps import (
+    FormatField,
+    GripperField,
+    MeshField,
+    MuField,
+    Svc,
+    WidthField,
+    load_upload,
+    require_key,
+)
+from service.grippers import resolve_gripper
 from service.problems import PROBLEMS
 from service.schemas import ObjectDetailOut, ObjectOut, PartDetailOut, PartOut, StoredObjectOut
 
@@ -28,11 +38,14 @@ def post_parts(
     name: Annotated[str, Form(min_length=1, max_length=200)],
     category: Annotated[str | None, Form(max_length=100)] = None,
     grasps_per_part: Annotated[int, Form(ge=0, le=1024)] = 64,
-    gripper_width: WidthField = 0.085,
+    gripper: GripperField = None,
+    gripper_width: WidthField = None,
     mu: MuField = 0.5,
     file_format: FormatField = None,
 ) -> dict:
-    """Segment the mesh, plan grasps per part and store it all (201); the same bytes again: 200."""
+    """Segment the mesh, plan robot grasps per part for the gripper and store it all (201); the same
+    bytes again: 200."""
+    hand = resolve_gripper(gripper, gripper_width)
     data, loaded = load_upload(svc, mesh, file_format)
     stored = usecases.store_object(
         svc,
@@ -41,8 +54,8 @@ def post_parts(
         name=name,
         category=category or None,
         grasps_per_part=grasps_per_part,
-        gripper_width=gripper_width,
         mu=mu,
+        gripper=hand,
     )
     response.status_code = 201 if stored.created else 200
     return views.stored_object_view(stored.row)

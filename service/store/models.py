@@ -76,7 +76,13 @@ class PartRow(Base):
 
 
 class GraspRow(Base):
-    """One stored grasp of a part: contacts and normals as 6 floats each (jaw 1 then jaw 2)."""
+    """One stored grasp of a part: contacts and normals as 6 floats each (jaw 1 then jaw 2).
+
+    pose           : 16 floats, the 4x4 mesh_from_gripper pose by rows (null for grasps stored before v2)
+    robust_quality : probability of force closure under noise (gtp.robust), null before v2
+    clearance      : lower bound on the opened gripper's distance to the object, metres, null before v2
+    gripper        : the gripper planned for: a preset name, or the custom gripper's JSON
+    """
 
     __tablename__ = "grasps"
     __table_args__ = {"sqlite_autoincrement": True}
@@ -88,5 +94,9 @@ class GraspRow(Base):
     faces: Mapped[list[int]] = mapped_column(sa.JSON)
     width: Mapped[float] = mapped_column(sa.Float)
     quality: Mapped[float] = mapped_column(sa.Float)
+    pose: Mapped[list[float] | None] = mapped_column(sa.JSON(none_as_null=True))
+    robust_quality: Mapped[float | None] = mapped_column(sa.Float)
+    clearance: Mapped[float | None] = mapped_column(sa.Float)
+    gripper: Mapped[str | None] = mapped_column(sa.Text)
 
     part: Mapped[PartRow] = relationship(back_populates="grasps")

@@ -16,11 +16,14 @@ from service.store.models import GraspRow, ObjectRow, PartRow
 
 @dataclass(frozen=True)
 class NewPart:
-    """A part to store with its grasps.
+    """A part to store with its k grasps.
 
-    face_indices : (f_p,) int faces of the object in this part
-    points       : (n_p, 3) float surface sample
-    occupancy    : (N_BYTES,) uint8 packed occupancy bits
+    face_indices   : (f_p,) int faces of the object in this part
+    points         : (n_p, 3) float surface sample
+    occupancy      : (N_BYTES,) uint8 packed occupancy bits
+    pose           : (k, 4, 4) float mesh_from_gripper poses of the grasps, or None (not stored)
+    robust_quality : (k,) float, clearance : (k,) float, or None
+    gripper        : the label of the gripper the grasps were planned for (service.grippers.gripper_label)
     """
 
     index: int
@@ -29,6 +32,29 @@ class NewPart:
     points: np.ndarray
     occupancy: np.ndarray
     grasps: Grasps
+    pose: np.ndarray | None = None
+    robust_quality: np.ndarray | None = None
+    clearance: np.ndarray | None = None
+    gripper: str | None = None
+
+
+@dataclass(frozen=True)
+class StoredGrasps:
+    """k stored grasps of one object with their v2 fields; NaN / None where a row predates v2.
+
+    part_ids : (k,) int; ids : (k,) int; pose : (k, 4, 4) float (NaN where not stored)
+    robust_quality : (k,) float (NaN where not stored); grippers : k labels (None where not stored)
+    """
+
+    part_ids: np.ndarray
+    ids: np.ndarray
+    grasps: Grasps
+    pose: np.ndarray
+    robust_quality: np.ndarray
+    grippers: list[str | None]
+
+    def __len__(self) -> int:
+        return len(self.ids)
 
 
 @dataclass(frozen=True)
@@ -64,32 +90,49 @@ def insert_object(
     )
     for part in parts:
         sq = part.superquadric
-        part_row = PartRow(
-            index=int(part.index),
-            e1=float(sq.shape[0]),
-            e2=float(sq.shape[1]),
-            a1=float(sq.scale[0]),
-            a2=float(sq.scale[1]),
-            a3=float(sq.scale[2]),
-            rotation=sq.rotation.ravel().tolist(),
-            translation=sq.translation.tolist(),
-            n_faces=int(len(part.face_indices)),
-            n_grasps=len(part.grasps),
-            occupancy=np.ascontiguousarray(part.occupancy, dtype=np.uint8).tobytes(),
-            face_indices=np.ascontiguousarray(part.face_indices, dtype=np.int32).tobytes(),
-            points=np.ascontiguousarray(part.points, dtype=np.float32).tobytes(),
+        row.parts.append(
+            PartRow(
+                index=int(part.index),
+                e1=float(sq.shape[0]),
+                e2=float(sq.shape[1]),
+                a1=float(sq.scale[0]),
+                a2=float(sq.scale[1]),
+                a3=float(sq.scale[2]),
+                rotation=sq.rotation.ravel().tolist(),
+                translation=sq.translation.tolist(),
+                n_faces=int(len(part.face_indices)),
+                n_grasps=len(part.grasps),
+                occupancy=np.ascontiguousarray(part.occupancy, dtype=np.uint8).tobytes(),
+                face_indices=np.ascontiguousarray(part.face_indices, dtype=np.int32).tobytes(),
+                points=np.ascontiguousarray(part.points, dtype=np.float32).tobytes(),
+            )
         )
-        g = part.grasps
-        contacts, normals = g.contacts.reshape(-1, 6).tolist(), g.normals.reshape(-1, 6).tolist()
-        faces, width, quality = g.faces.reshape(-1, 2).tolist(), g.width.tolist(), g.quality.tolist()
-        part_row.grasps = [
-            GraspRow(contacts=c, normals=n, faces=f, width=w, quality=q)
-            for c, n, f, w, q in zip(contacts, normals, faces, width, quality, strict=True)
-        ]
-        row.parts.append(part_row)
     session.add(row)
     session.flush()
+    grasp_rows = [
+        g for part, part_row in zip(parts, row.parts, strict=True) for g in _grasp_rows(part, part_row.id)
+    ]
+    if grasp_rows:
+        # One executemany for every grasp of the object.
+        session.execute(sa.insert(GraspRow), grasp_rows)
     return row
+
+
+def _grasp_rows(part: NewPart, part_id: int) -> list[dict]:
+    """The grasps table rows of a new part's grasps."""
+    g, k = part.grasps, len(part.grasps)
+    columns: dict[str, list] = {
+        "contacts": g.contacts.reshape(-1, 6).tolist(),
+        "normals": g.normals.reshape(-1, 6).tolist(),
+        "faces": g.faces.reshape(-1, 2).tolist(),
+        "width": g.width.tolist(),
+        "quality": g.quality.tolist(),
+        "pose": [None] * k if part.pose is None else part.pose.reshape(-1, 16).tolist(),
+        "robust_quality": [None] * k if part.robust_quality is None else part.robust_quality.tolist(),
+        "clearance": [None] * k if part.clearance is None else part.clearance.tolist(),
+        "gripper": [part.gripper] * k,
+    }
+    return [{"part_id": part_id, **{name: values[i] for name, values in columns.items()}} for i in range(k)]
 
 
 def list_objects(session: Session, *, limit: int, offset: int) -> list[ObjectRow]:
@@ -183,6 +226,39 @@ def grasps_of(row: PartRow) -> tuple[Grasps, np.ndarray]:
     faces = np.array([g.faces for g in row.grasps], dtype=np.int64).reshape(-1, 2)
     ids = np.array([g.id for g in row.grasps], dtype=np.int64)
     return Grasps(contacts=contacts, normals=normals, quality=quality, faces=faces), ids
+
+
+def object_grasps(session: Session, object_id: int) -> StoredGrasps:
+    """Every stored grasp of the object's parts, by part index then grasp id."""
+    query = (
+        sa.select(GraspRow)
+        .join(PartRow)
+        .where(PartRow.object_id == object_id)
+        .order_by(PartRow.index, GraspRow.id)
+    )
+    return stored_grasps_of(list(session.scalars(query)))
+
+
+def stored_grasps_of(rows: Sequence[GraspRow]) -> StoredGrasps:
+    """The grasp rows as arrays with their v2 fields."""
+    if not rows:
+        empty = np.zeros(0, dtype=np.int64)
+        return StoredGrasps(empty, empty, Grasps.empty(), np.zeros((0, 4, 4)), np.zeros(0), [])
+    contacts = np.array([g.contacts for g in rows], dtype=np.float64).reshape(-1, 2, 3)
+    normals = np.array([g.normals for g in rows], dtype=np.float64).reshape(-1, 2, 3)
+    quality = np.array([g.quality for g in rows], dtype=np.float64)
+    faces = np.array([g.faces for g in rows], dtype=np.int64).reshape(-1, 2)
+    nan16 = [np.nan] * 16
+    pose = np.array([g.pose if g.pose is not None else nan16 for g in rows], dtype=np.float64)
+    robust = np.array([np.nan if g.robust_quality is None else g.robust_quality for g in rows])
+    return StoredGrasps(
+        part_ids=np.array([g.part_id for g in rows], dtype=np.int64),
+        ids=np.array([g.id for g in rows], dtype=np.int64),
+        grasps=Grasps(contacts=contacts, normals=normals, quality=quality, faces=faces),
+        pose=pose.reshape(-1, 4, 4),
+        robust_quality=robust,
+        grippers=[g.gripper for g in rows],
+    )
 
 
 def face_indices_of(row: PartRow) -> np.ndarray:

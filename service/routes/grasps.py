@@ -1,0 +1,72 @@
+"""Robot-ready grasps: GET /grippers, POST /grasps/evaluate, GET /objects/{id}/grasps (export)."""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from fastapi import APIRouter, File, Query, Response, UploadFile
+
+from gtp.gripper import DEFAULT_GRIPPER, PRESETS
+from service import export, views
+from service.deps import FormatField, GripperField, MeshField, MuField, Svc, WidthField, load_upload
+from service.errors import InvalidInput
+from service.grippers import resolve_gripper
+from service.poses import evaluate, parse_poses
+from service.problems import PROBLEMS
+from service.schemas import EvaluateOut, ExportOut, GrippersOut
+
+router = APIRouter(tags=["robot"], responses=PROBLEMS)
+
+PosesField = Annotated[
+    UploadFile | str | None,
+    File(description="a JSON array of 4x4 gripper poses (rows) in the mesh frame: a form field or a file"),
+]
+
+
+@router.get("/grippers", response_model=GrippersOut)
+def get_grippers() -> dict:
+    """The gripper presets with their geometry (gripper frame: z approach, x closing)."""
+    return {
+        "default": DEFAULT_GRIPPER,
+        "grippers": [views.gripper_detail_view(g) for _, g in sorted(PRESETS.items())],
+    }
+
+
+@router.post("/grasps/evaluate", response_model=EvaluateOut)
+def post_evaluate(
+    svc: Svc,
+    mesh: MeshField,
+    poses: PosesField = None,
+    gripper: GripperField = None,
+    gripper_width: WidthField = None,
+    mu: MuField = 0.5,
+    file_format: FormatField = None,
+) -> dict:
+    """Score given gripper poses on the mesh: contacts where the jaws close, collision, qualities, valid."""
+    hand = resolve_gripper(gripper, gripper_width)
+    if poses is None:
+        raise InvalidInput("field 'poses' is missing: send a JSON array of 4x4 gripper poses")
+    given = parse_poses(poses if isinstance(poses, str) else poses.file.read())
+    _, loaded = load_upload(svc, mesh, file_format)
+    evaluation = evaluate(svc, loaded.mesh, given, gripper=hand, mu=mu)
+    return views.evaluation_view(evaluation, loaded.watertight)
+
+
+@router.get(
+    "/objects/{object_id}/grasps",
+    response_model=ExportOut,
+    responses={200: {"content": {"application/x-hdf5": {}}, "description": "JSON, or HDF5 (acronym)"}},
+)
+def get_object_grasps(
+    svc: Svc,
+    object_id: int,
+    format: Annotated[Literal["json", "acronym"], Query(description="json, or acronym: HDF5")] = "json",
+) -> Response | dict:
+    """Every stored grasp of the object: v2 JSON, or an HDF5 file in the ACRONYM layout."""
+    if format == "json":
+        return export.export_json(svc, object_id)
+    return Response(
+        export.export_acronym(svc, object_id),
+        media_type="application/x-hdf5",
+        headers={"Content-Disposition": f'attachment; filename="object-{object_id}.h5"'},
+    )
