@@ -34,6 +34,10 @@ def _migrate(settings: Settings) -> None:
     upgrade(settings.database_url)
 
 
+_GRIPPER_HELP = "gripper preset (franka, robotiq-2f85; default robotiq-2f85) or a JSON object"
+_WIDTH_HELP = "largest jaw opening, metres; overrides the gripper's"
+
+
 # ---- serve --------------------------------------------------------------------------------------
 def _serve(args: argparse.Namespace) -> int:
     import uvicorn
@@ -84,13 +88,13 @@ def add_db_command(subparsers: Subparsers) -> None:
 
 
 # ---- demo ---------------------------------------------------------------------------------------
-def _demo(_args: argparse.Namespace) -> int:
+def _demo(args: argparse.Namespace) -> int:
     from service.usecases import load_demo
 
     settings = Settings()
     service = _service(settings)
     try:
-        stored = load_demo(service)
+        stored = load_demo(service, args.gripper)
     finally:
         service.close()
     for item in stored:
@@ -103,6 +107,7 @@ def add_demo_command(subparsers: Subparsers) -> None:
     parser = subparsers.add_parser(
         "demo", help="store the demo catalog (seven objects); re-running stores nothing"
     )
+    parser.add_argument("--gripper", default=None, help=_GRIPPER_HELP)
     parser.set_defaults(func=_demo)
 
 
@@ -144,6 +149,7 @@ def _ingest(args: argparse.Namespace) -> int:
                     grasps_per_part=args.grasps_per_part or settings.grasps_per_part,
                     gripper_width=args.gripper_width,
                     mu=args.mu,
+                    gripper=args.gripper,
                 )
             except ServiceError as error:
                 failed += 1
@@ -166,7 +172,8 @@ def add_ingest_command(subparsers: Subparsers) -> None:
     parser.add_argument("--category", default=None, help="category given to every object")
     parser.add_argument("--recursive", action="store_true", help="also read sub-folders")
     parser.add_argument("--grasps-per-part", type=int, default=None, help="default: GTP_GRASPS_PER_PART")
-    parser.add_argument("--gripper-width", type=float, default=0.085, help="largest jaw opening, metres")
+    parser.add_argument("--gripper", default=None, help=_GRIPPER_HELP)
+    parser.add_argument("--gripper-width", type=float, default=None, help=_WIDTH_HELP)
     parser.add_argument("--mu", type=float, default=0.5, help="friction coefficient")
     parser.set_defaults(func=_ingest)
 
@@ -188,6 +195,7 @@ def _transfer(args: argparse.Namespace) -> int:
             loaded.mesh,
             top_k=args.top_k,
             max_grasps=args.max_grasps,
+            gripper=args.gripper,
             gripper_width=args.gripper_width,
             mu=args.mu,
             exclude_object_ids=args.exclude_object_id,
@@ -216,7 +224,8 @@ def add_transfer_command(subparsers: Subparsers) -> None:
     parser.add_argument("--format", default=None, help="mesh format when the extension does not say")
     parser.add_argument("--top-k", type=int, default=3, help="stored parts matched per query part")
     parser.add_argument("--max-grasps", type=int, default=100, help="grasps returned at most")
-    parser.add_argument("--gripper-width", type=float, default=0.085, help="largest jaw opening, metres")
+    parser.add_argument("--gripper", default=None, help=_GRIPPER_HELP)
+    parser.add_argument("--gripper-width", type=float, default=None, help=_WIDTH_HELP)
     parser.add_argument("--mu", type=float, default=0.5, help="friction coefficient")
     parser.add_argument(
         "--exclude-object-id",
@@ -235,6 +244,46 @@ def add_transfer_command(subparsers: Subparsers) -> None:
     parser.set_defaults(func=_transfer)
 
 
+# ---- export -------------------------------------------------------------------------------------
+def add_export_command(subparsers: Subparsers) -> None:
+    """`gtp export OBJECT_ID [--format json|acronym] [--out FILE]`: a stored object's grasps."""
+
+    def export(args: argparse.Namespace) -> int:
+        from service.errors import ServiceError
+        from service.export import export_acronym, export_json
+
+        service = _service(Settings())
+        try:
+            if args.format == "json":
+                data = (
+                    json.dumps(export_json(service, args.object_id), default=str, indent=2) + "\n"
+                ).encode()
+            else:
+                data = export_acronym(service, args.object_id)
+        except ServiceError as error:
+            print(f"error: {error.detail}", file=sys.stderr)
+            return 2
+        finally:
+            service.close()
+        out = args.out or (None if args.format == "json" else Path(f"object-{args.object_id}.h5"))
+        if out is None:
+            sys.stdout.write(data.decode())
+        else:
+            Path(out).write_bytes(data)
+            print(f"wrote {out} ({len(data)} bytes)", file=sys.stderr)
+        return 0
+
+    parser = subparsers.add_parser(
+        "export", help="write a stored object's grasps: v2 JSON or an ACRONYM-style HDF5 file"
+    )
+    parser.add_argument("object_id", type=int, help="the stored object's id (GET /objects)")
+    parser.add_argument("--format", default="json", choices=["json", "acronym"], help="default json")
+    parser.add_argument(
+        "--out", type=Path, default=None, help="file to write (json default: stdout; acronym: object-ID.h5)"
+    )
+    parser.set_defaults(func=export)
+
+
 from service.evaluation import add_eval_command  # noqa: E402 (listed with the others below)
 
 SUBCOMMANDS: list[Callable[[Subparsers], None]] = [
@@ -244,6 +293,7 @@ SUBCOMMANDS: list[Callable[[Subparsers], None]] = [
     add_ingest_command,
     add_transfer_command,
     add_eval_command,
+    add_export_command,
 ]
 
 
