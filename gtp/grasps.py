@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import trimesh
 
+from gtp.budget import check_budget
 from gtp.rays import RayCaster, sample_surface
 
 DEFAULT_GRIPPER_WIDTH = 0.085
@@ -189,6 +190,7 @@ def plan_grasps(
     attempted = 0
     total = 0
     for _ in range(max_rounds):
+        check_budget()
         m = max(8 * n, 256)
         valid, candidates = sample_grasp_candidates(
             caster, m, gripper_width=gripper_width, mu=mu, rng=rng, faces=faces
@@ -233,6 +235,7 @@ def plan_part_grasps(
     found: list[list[Grasps]] = [[] for _ in range(p)]
     counts = np.zeros(p, dtype=np.int64)
     for _ in range(max_rounds):
+        check_budget()
         short = np.flatnonzero(counts < 2 * per_part)
         if len(short) == 0 or per_part <= 0:
             break

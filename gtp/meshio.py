@@ -29,6 +29,9 @@ _COMPRESSED_MAGIC = (
 FLAT_RATIO = 1e-7
 # Faces with an area below this fraction of the squared bounding diagonal count as degenerate.
 DEGENERATE_AREA = 1e-14
+# Bounding diagonals (metres) outside this range are almost surely in the wrong unit: warned, not refused.
+LARGEST_PLAUSIBLE = 10.0
+SMALLEST_PLAUSIBLE = 1e-3
 
 
 class MeshError(ValueError):
@@ -43,15 +46,22 @@ class UnsupportedFormat(MeshError):
 class LoadedMesh:
     """A cleaned mesh ready for segmentation and planning.
 
-    mesh       : one triangle mesh, no visuals, merged vertices, no degenerate or duplicate faces,
-                 winding made consistent and normals outward where the surface allows
-    watertight : True when the surface is closed (every edge shared by exactly two faces)
-    format     : the format it was read as, one of SUPPORTED_FORMATS
+    mesh          : one triangle mesh, no visuals, merged vertices, no degenerate or duplicate faces,
+                    winding made consistent and normals outward where the surface allows
+    watertight    : True when the surface is closed (every edge shared by exactly two faces)
+    format        : the format it was read as, one of SUPPORTED_FORMATS
+    input_faces   : (f,) int for each face of `mesh`, its index among the uploaded faces (every body of
+                    a scene in order, instances flattened); cleaning drops faces, never reorders them
+    n_input_faces : how many faces were uploaded
+    warnings      : sentences about a usable but suspicious mesh (a unit that is probably not metres)
     """
 
     mesh: trimesh.Trimesh
     watertight: bool
     format: str
+    input_faces: np.ndarray
+    n_input_faces: int
+    warnings: tuple[str, ...] = ()
 
 
 def normalise_format(file_type: str | None) -> str:
@@ -93,28 +103,66 @@ def load_mesh(data: bytes, file_type: str, *, max_faces: int) -> LoadedMesh:
         _check_stl_size(data)
 
     loaded = _parse(data, fmt)
+    if isinstance(loaded, trimesh.Scene):
+        # Instances are counted from the scene graph before any copy of them is made.
+        _check_face_count(_scene_faces(loaded), max_faces)
     vertices, faces = _flatten(loaded, fmt)
 
     if len(faces) == 0:
         raise MeshError(f"the .{fmt} file contains no triangles; upload a surface mesh, not points or lines")
-    if len(faces) > max_faces:
-        raise MeshError(
-            f"the mesh has {len(faces)} faces, more than the limit of {max_faces}; "
-            "simplify (decimate) it and upload again"
-        )
+    _check_face_count(len(faces), max_faces)
     if not np.all(np.isfinite(vertices)):
         raise MeshError("the mesh has NaN or infinite vertex coordinates; fix or remove those vertices")
     if len(vertices) == 0 or faces.min() < 0 or faces.max() >= len(vertices):
         raise MeshError("the mesh's faces refer to vertices that do not exist; re-export the file")
 
-    mesh = _clean(vertices, faces)
-    return LoadedMesh(mesh=mesh, watertight=bool(mesh.is_watertight), format=fmt)
+    mesh, input_faces = _clean(vertices, faces)
+    return LoadedMesh(
+        mesh=mesh,
+        watertight=bool(mesh.is_watertight),
+        format=fmt,
+        input_faces=input_faces,
+        n_input_faces=len(faces),
+        warnings=_unit_warnings(float(np.linalg.norm(mesh.extents))),
+    )
+
+
+def _check_face_count(n_faces: int, max_faces: int) -> None:
+    if n_faces > max_faces:
+        raise MeshError(
+            f"the mesh has {n_faces} faces, more than the limit of {max_faces}; "
+            "simplify (decimate) it and upload again"
+        )
+
+
+def _scene_faces(scene: trimesh.Scene) -> int:
+    """Faces the scene places: each geometry's faces times the nodes that instance it."""
+    total = 0
+    for name, nodes in scene.graph.geometry_nodes.items():
+        faces = getattr(scene.geometry.get(name), "faces", None)
+        if faces is not None:
+            total += len(faces) * len(nodes)
+    return total
+
+
+def _unit_warnings(diagonal: float) -> tuple[str, ...]:
+    if diagonal > LARGEST_PLAUSIBLE:
+        return (
+            f"the mesh is {diagonal:.3g} m across its bounding box; gtp works in metres; is this in "
+            "millimetres? Scale it by 0.001 before uploading, or grasps will not fit the gripper",
+        )
+    if diagonal < SMALLEST_PLAUSIBLE:
+        return (
+            f"the mesh is {diagonal:.3g} m across its bounding box; gtp works in metres; an object this "
+            "small cannot be grasped, check the unit it was exported in",
+        )
+    return ()
 
 
 def _check_stl_size(data: bytes) -> None:
     # A binary STL states its face count in bytes 80..84; a file shorter than that count was cut off.
     # ASCII STL starts with "solid" and is checked by the parser instead.
-    if data[:5].lower() == b"solid" and b"facet" in data[:4096]:
+    if _is_ascii_stl(data):
         return
     if len(data) < 84:
         raise MeshError("the STL file is shorter than its 84-byte header; it is truncated or not an STL")
@@ -127,8 +175,12 @@ def _check_stl_size(data: bytes) -> None:
         )
 
 
+def _is_ascii_stl(data: bytes) -> bool:
+    return data[:5].lower() == b"solid" and b"facet" in data[:4096]
+
+
 def _parse(data: bytes, fmt: str) -> trimesh.parent.Geometry:
-    if fmt in ("obj", "off"):
+    if fmt in ("obj", "off") or (fmt == "stl" and _is_ascii_stl(data)):
         # Text formats: undecodable bytes become U+FFFD here, so the parser never guesses an encoding.
         data = data.decode("utf-8", errors="replace").encode("utf-8")
     try:
@@ -141,8 +193,8 @@ def _parse(data: bytes, fmt: str) -> trimesh.parent.Geometry:
         raise
     except Exception as error:  # the parsers raise anything from KeyError to struct.error on bad bytes
         raise MeshError(
-            f"the file could not be read as .{fmt} ({type(error).__name__}); "
-            f"check that it is a valid .{fmt} file or send the right format"
+            f"the file could not be read as .{fmt}; check that it is a complete, valid .{fmt} file "
+            "or send the right format"
         ) from error
 
 
@@ -165,9 +217,11 @@ def _flatten(loaded: object, fmt: str) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate(vertices), np.concatenate(faces)
 
 
-def _clean(vertices: np.ndarray, faces: np.ndarray) -> trimesh.Trimesh:
-    """The mesh with merged vertices, no degenerate or duplicate faces and outward normals."""
+def _clean(vertices: np.ndarray, faces: np.ndarray) -> tuple[trimesh.Trimesh, np.ndarray]:
+    """The mesh with merged vertices, no degenerate or duplicate faces and outward normals, and
+    (f,) int the input index of each of its faces."""
     mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False, validate=False)
+    input_faces = np.arange(len(faces), dtype=np.int64)
     mesh.merge_vertices()
     diagonal = float(np.linalg.norm(mesh.extents)) if len(mesh.vertices) else 0.0
     if diagonal == 0.0:
@@ -177,7 +231,10 @@ def _clean(vertices: np.ndarray, faces: np.ndarray) -> trimesh.Trimesh:
     if not keep.any():
         raise MeshError("every face of the mesh has zero area; upload a mesh with volume")
     mesh.update_faces(keep)
-    mesh.update_faces(mesh.unique_faces())
+    input_faces = input_faces[keep]
+    unique = mesh.unique_faces()  # (f,) bool: the first of every set of faces on the same vertices
+    mesh.update_faces(unique)
+    input_faces = input_faces[unique]
     mesh.remove_unreferenced_vertices()
 
     # Flat: the vertices span (almost) no extent along some direction, so there is no volume.
@@ -186,5 +243,8 @@ def _clean(vertices: np.ndarray, faces: np.ndarray) -> trimesh.Trimesh:
     if len(spans) < 3 or spans[2] <= FLAT_RATIO * spans[0]:
         raise MeshError("the mesh is flat (zero volume); upload a solid object, not a plane or a sheet")
 
+    # Consistent winding needs networkx (a dependency): scans often have a few reversed triangles.
     trimesh.repair.fix_normals(mesh, multibody=True)
-    return mesh
+    if len(mesh.faces) != len(input_faces):
+        raise AssertionError("fixing normals changed the face count; input_faces would be wrong")
+    return mesh, input_faces

@@ -15,6 +15,7 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
+from gtp.budget import check_budget
 from gtp.fitting import FitResult, fit_superquadric
 from gtp.rays import sample_surface
 from gtp.superquadric import Superquadric
@@ -109,6 +110,7 @@ class _Segmenter:
         self._pair_fits: dict[tuple[int, int], FitResult] = {}
 
     def fit(self, members: np.ndarray, n_points: int | None = None) -> FitResult:
+        check_budget()
         n_points = n_points or self.params.fit_points
         if len(members) > n_points:
             members = np.sort(self.rng.choice(members, n_points, replace=False))
@@ -179,6 +181,7 @@ class _Segmenter:
             self.nodes[a].neighbours.add(b)
             self.nodes[b].neighbours.add(a)
         while len(active) > 1:
+            check_budget()
             candidates = []
             for a in sorted(active):
                 others = self.nodes[a].neighbours if p.neighbours == "adjacent" else active - {a}

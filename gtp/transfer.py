@@ -9,6 +9,7 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
+from gtp.budget import check_budget
 from gtp.grasps import DEFAULT_GRIPPER_WIDTH, DEFAULT_MU, Grasps, close_jaws, perpendicular_basis
 from gtp.rays import RayCaster
 from gtp.superquadric import Superquadric
@@ -170,6 +171,7 @@ def align_parts(
     distance, nearest = tree.query(src @ linear.T + offset)
     residual = float(distance.mean())
     for _ in range(_ICP_ITERATIONS):
+        check_budget()
         mapped = src @ linear.T + offset
         # Trim the worst fifth: parts rarely overlap everywhere.
         keep = (
@@ -245,6 +247,7 @@ def _cone_directions(axes: np.ndarray) -> np.ndarray:
     e1, e2 = perpendicular_basis(axes)
     out = [axes]
     for ring, angle in enumerate(_REFINE_CONES):
+        check_budget()
         for j in range(_REFINE_AZIMUTHS):
             phi = 2 * np.pi * (j + 0.5 * (ring % 2)) / _REFINE_AZIMUTHS
             out.append(np.cos(angle) * axes + np.sin(angle) * (np.cos(phi) * e1 + np.sin(phi) * e2))
@@ -488,6 +491,7 @@ def rank_by_alignment(
     size = max(part_size(target), 1e-12)
     scored = []
     for index, (sq, points) in enumerate(sources[:ALIGN_CANDIDATES]):
+        check_budget()
         alignment = align_parts(sq, points, target, target_points)
         scored.append(
             (float(distances[index]) + ALIGNMENT_WEIGHT * alignment.residual / size, index, alignment)

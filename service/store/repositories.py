@@ -79,17 +79,28 @@ def insert_object(
             face_indices=np.ascontiguousarray(part.face_indices, dtype=np.int32).tobytes(),
             points=np.ascontiguousarray(part.points, dtype=np.float32).tobytes(),
         )
-        g = part.grasps
-        contacts, normals = g.contacts.reshape(-1, 6).tolist(), g.normals.reshape(-1, 6).tolist()
-        faces, width, quality = g.faces.reshape(-1, 2).tolist(), g.width.tolist(), g.quality.tolist()
-        part_row.grasps = [
-            GraspRow(contacts=c, normals=n, faces=f, width=w, quality=q)
-            for c, n, f, w, q in zip(contacts, normals, faces, width, quality, strict=True)
-        ]
         row.parts.append(part_row)
     session.add(row)
     session.flush()
+    # Grasps go in as one multi-row INSERT per batch rather than one ORM object each: the write lock is
+    # held for a fraction of the time (bench/bench_reliability.py measures it).
+    grasp_rows = [
+        grasp
+        for part_row, part in zip(row.parts, parts, strict=True)
+        for grasp in _grasp_rows(part_row.id, part.grasps)
+    ]
+    if grasp_rows:
+        session.execute(sa.insert(GraspRow), grasp_rows)
     return row
+
+
+def _grasp_rows(part_id: int, g: Grasps) -> list[dict]:
+    contacts, normals = g.contacts.reshape(-1, 6).tolist(), g.normals.reshape(-1, 6).tolist()
+    faces, width, quality = g.faces.reshape(-1, 2).tolist(), g.width.tolist(), g.quality.tolist()
+    return [
+        {"part_id": part_id, "contacts": c, "normals": n, "faces": f, "width": w, "quality": q}
+        for c, n, f, w, q in zip(contacts, normals, faces, width, quality, strict=True)
+    ]
 
 
 def list_objects(session: Session, *, limit: int, offset: int) -> list[ObjectRow]:
