@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from fastapi import FastAPI
 
-from service.limits import UploadLimit
+from service.admission import Admission, HeavyRequests
+from service.limits import KeyGate, UploadLimit
 from service.problems import add_problem_handlers
 from service.routes import compute, health, store
 from service.settings import Settings
@@ -15,6 +16,7 @@ def create_app(settings: Settings | None = None, service: Service | None = None)
     """The FastAPI application over a migrated database."""
     if service is None:
         service = Service.from_settings(settings or Settings())
+    s = service.settings
     app = FastAPI(
         title="gtp: grasp transfer by parts",
         version="1.0",
@@ -22,7 +24,12 @@ def create_app(settings: Settings | None = None, service: Service | None = None)
         "to new objects by part similarity. Units are metres, angles radians.",
     )
     app.state.service = service
-    app.add_middleware(UploadLimit, max_bytes=service.settings.max_upload_bytes)
+    app.state.admission = Admission(s.workers, s.max_queue)
+    # Outermost first to see a request: the key, then the size, then admission and the time budget;
+    # each refuses before the body is read.
+    app.add_middleware(HeavyRequests, admission=app.state.admission, timeout_s=s.request_timeout_s)
+    app.add_middleware(UploadLimit, max_bytes=s.max_upload_bytes)
+    app.add_middleware(KeyGate, key=s.api_key, protect=s.protect)
     add_problem_handlers(app)
     for router in (health.router, store.router, compute.router):
         app.include_router(router)

@@ -1,18 +1,32 @@
-"""What routes share: the service, the write-key check, the upload reader and the common form fields."""
+"""What routes share: the service, the write-key check, admission, the upload reader and the common
+form fields with their validation."""
 
 from __future__ import annotations
 
-import hmac
+from collections.abc import Iterator
 from typing import Annotated
 
-from fastapi import Depends, File, Form, Request, UploadFile
+from fastapi import Depends, File, Form, Path, Query, Request, UploadFile
+from pydantic import AfterValidator, Field
 
 from gtp.meshio import LoadedMesh
 from service import usecases
-from service.errors import PayloadTooLarge, Unauthorized
+from service.errors import PayloadTooLarge
+from service.limits import check_key
 from service.usecases import Service
 
 READ_CHUNK = 1 << 20
+# Ids are 32-bit integers on Postgres (int4 keys); larger ones cannot name a stored row on either database.
+MAX_ID = 2**31 - 1
+
+
+def _no_nul(value: str | None) -> str | None:
+    if value is not None and "\x00" in value:
+        raise ValueError("must not contain NUL (\\x00) characters; remove them")
+    return value
+
+
+NoNul = AfterValidator(_no_nul)
 
 MeshField = Annotated[UploadFile, File(description="the mesh file: .stl .obj .ply .off or .glb")]
 FormatField = Annotated[
@@ -20,6 +34,16 @@ FormatField = Annotated[
 ]
 WidthField = Annotated[float, Form(gt=0, le=2.0, description="largest jaw opening, metres")]
 MuField = Annotated[float, Form(gt=0, le=10.0, description="Coulomb friction coefficient")]
+NameField = Annotated[str, Form(min_length=1, max_length=200), NoNul]
+CategoryField = Annotated[str | None, Form(max_length=100), NoNul]
+CategoryQuery = Annotated[str | None, Query(max_length=100), NoNul]
+ObjectId = Annotated[int, Path(ge=1, le=MAX_ID, description="a stored object's id")]
+PartId = Annotated[int, Path(ge=1, le=MAX_ID, description="a stored part's id")]
+Offset = Annotated[int, Query(ge=0, le=MAX_ID)]
+ExcludedIds = Annotated[
+    list[Annotated[int, Field(ge=1, le=MAX_ID)]] | None,
+    Form(description="stored object ids left out of the match (repeatable)"),
+]
 
 
 def get_service(request: Request) -> Service:
@@ -30,17 +54,21 @@ Svc = Annotated[Service, Depends(get_service)]
 
 
 def require_key(request: Request) -> None:
-    """Nothing when the server has no GTP_API_KEY or the request carries it as a bearer token."""
-    key = request.app.state.service.settings.api_key
-    if not key:
-        return
-    scheme, _, token = request.headers.get("authorization", "").partition(" ")
-    if scheme.lower() != "bearer" or not token.strip():
-        raise Unauthorized(
-            "this write needs the header 'Authorization: Bearer <key>' (the server's GTP_API_KEY)"
-        )
-    if not hmac.compare_digest(token.strip().encode(), key.encode()):
-        raise Unauthorized("the bearer key is wrong; send the server's GTP_API_KEY")
+    """Nothing when the server has no GTP_API_KEY or the request carries it as a bearer token.
+
+    service.limits.KeyGate refuses such requests before their body is read; this is the same check
+    where a route declares it."""
+    check_key(request.headers.get("authorization"), request.app.state.service.settings.api_key)
+
+
+def heavy_slot(request: Request) -> Iterator[None]:
+    """Hold one of the GTP_WORKERS slots while the route computes (503 when none comes in time)."""
+    with request.app.state.admission.slot():
+        yield
+
+
+# One Depends object, declared by every heavy route: the slot is released when the route returns.
+HEAVY = Depends(heavy_slot, scope="function")
 
 
 def read_upload(service: Service, upload: UploadFile, file_format: str | None) -> tuple[bytes, str]:

@@ -18,6 +18,10 @@ class ServiceError(Exception):
     def type(self) -> str:
         return f"https://gtp.dev/problems/{self.slug}"
 
+    def headers(self) -> dict[str, str]:
+        """HTTP headers the answer carries beside the problem body."""
+        return {}
+
 
 class InvalidInput(ServiceError):
     status, title, slug = 422, "Invalid input", "invalid-input"
@@ -41,3 +45,31 @@ class NotFound(ServiceError):
 
 class Unauthorized(ServiceError):
     status, title, slug = 401, "Unauthorized", "unauthorized"
+
+    def headers(self) -> dict[str, str]:
+        return {"WWW-Authenticate": "Bearer"}
+
+
+class ServiceUnavailable(ServiceError):
+    """The server cannot answer now but may soon: 503 with Retry-After (seconds)."""
+
+    status, title, slug = 503, "Service unavailable", "unavailable"
+
+    def __init__(self, detail: str, retry_after: int = 5) -> None:
+        super().__init__(detail)
+        self.retry_after = max(1, int(retry_after))
+
+    def headers(self) -> dict[str, str]:
+        return {"Retry-After": str(self.retry_after)}
+
+
+class Overloaded(ServiceUnavailable):
+    title, slug = "Server busy", "busy"
+
+
+class TimedOut(ServiceUnavailable):
+    title, slug = "Time budget exceeded", "timeout"
+
+
+class DatabaseUnavailable(ServiceUnavailable):
+    title, slug = "Database unavailable", "database-unavailable"

@@ -1,27 +1,65 @@
-"""Refusing request bodies over the upload limit before they are read whole."""
+"""Refusing requests before their body is read: over the upload limit (413), or a protected route
+without the right key (401)."""
 
 from __future__ import annotations
 
-import json
-from typing import Any
+import hmac
 
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from service.errors import PayloadTooLarge
+from service.errors import PayloadTooLarge, Unauthorized
+from service.problems import send_problem
 
 # Room for the multipart envelope and the small form fields around the file itself; the file is
 # checked against the exact limit as it is read (service.deps.read_upload).
 ENVELOPE_BYTES = 64 * 1024
+# Routes that compute on an upload and store nothing: protected only with GTP_PROTECT=all.
+COMPUTE_PATHS = frozenset({"/segment", "/grasps", "/transfer", "/grasps/evaluate"})
+WRITE_METHODS = frozenset({"POST", "PUT", "PATCH", "DELETE"})
 
 
 class _BodyTooLarge(Exception):
     pass
 
 
-def problem_body(error: PayloadTooLarge) -> bytes:
-    return json.dumps(
-        {"type": error.type, "title": error.title, "status": error.status, "detail": error.detail}
-    ).encode()
+def check_key(authorization: str | None, key: str | None) -> None:
+    """Nothing when no key is configured or the Authorization header carries it as a bearer token;
+    Unauthorized otherwise."""
+    if not key:
+        return
+    scheme, _, token = (authorization or "").partition(" ")
+    if scheme.lower() != "bearer" or not token.strip():
+        raise Unauthorized(
+            "this request needs the header 'Authorization: Bearer <key>' (the server's GTP_API_KEY)"
+        )
+    if not hmac.compare_digest(token.strip().encode(), key.encode()):
+        raise Unauthorized("the bearer key is wrong; send the server's GTP_API_KEY")
+
+
+def needs_key(method: str, path: str, protect: str) -> bool:
+    """Whether a request must carry the key: every write; the compute routes too with protect='all'."""
+    if method not in WRITE_METHODS:
+        return False
+    return protect == "all" or path.rstrip("/") not in COMPUTE_PATHS
+
+
+class KeyGate:
+    """ASGI middleware: 401 for a protected request without the key, before a byte of its body is read."""
+
+    def __init__(self, app: ASGIApp, key: str | None, protect: str = "writes") -> None:
+        self.app = app
+        self.key = key
+        self.protect = protect
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] == "http" and self.key and needs_key(scope["method"], scope["path"], self.protect):
+            headers = dict(scope.get("headers") or [])
+            try:
+                check_key(headers.get(b"authorization", b"").decode("latin-1"), self.key)
+            except Unauthorized as error:
+                await send_problem(error, scope, receive, send)
+                return
+        await self.app(scope, receive, send)
 
 
 class UploadLimit:
@@ -39,7 +77,7 @@ class UploadLimit:
         headers = dict(scope.get("headers") or [])
         declared = headers.get(b"content-length")
         if declared is not None and declared.isdigit() and int(declared) > self.max_body:
-            await self._refuse(send, f"is {int(declared)} bytes")
+            await self._refuse(scope, receive, send, f"is {int(declared)} bytes")
             return
 
         received = 0
@@ -72,18 +110,11 @@ class UploadLimit:
             if not exceeded:
                 raise
         if exceeded and not started:
-            await self._refuse(send, f"passed {self.max_body} bytes")
+            await self._refuse(scope, receive, send, f"passed {self.max_body} bytes")
 
-    async def _refuse(self, send: Send, size: str) -> None:
+    async def _refuse(self, scope: Scope, receive: Receive, send: Send, size: str) -> None:
         error = PayloadTooLarge(
             f"the request body {size}, more than the upload limit of {self.max_bytes} bytes "
             "(GTP_MAX_UPLOAD_BYTES); send a smaller or simplified mesh"
         )
-        body = problem_body(error)
-        headers: list[Any] = [
-            (b"content-type", b"application/problem+json"),
-            (b"content-length", str(len(body)).encode()),
-            (b"connection", b"close"),
-        ]
-        await send({"type": "http.response.start", "status": 413, "headers": headers})
-        await send({"type": "http.response.body", "body": body})
+        await send_problem(error, scope, receive, send)

@@ -54,6 +54,9 @@ class ObjectDetailOut(ObjectOut):
 class StoredObjectOut(BaseModel):
     object: ObjectOut
     parts: list[ObjectPartOut]
+    warnings: list[str] = Field(
+        default_factory=list, description="sentences about a usable but suspicious mesh (e.g. its unit)"
+    )
 
 
 class PartOut(ObjectPartOut):
@@ -74,6 +77,9 @@ class SegmentOut(BaseModel):
     parts: list[SegmentPartOut]
     labels: list[int] = Field(description="part index of every face of the uploaded mesh")
     watertight: bool
+    warnings: list[str] = Field(
+        default_factory=list, description="sentences about a usable but suspicious mesh (e.g. its unit)"
+    )
 
 
 class PlanStats(BaseModel):
@@ -86,6 +92,9 @@ class PlanOut(BaseModel):
     grasps: list[GraspOut]
     stats: PlanStats
     watertight: bool
+    warnings: list[str] = Field(
+        default_factory=list, description="sentences about a usable but suspicious mesh (e.g. its unit)"
+    )
 
 
 class MatchOut(BaseModel):
@@ -111,13 +120,17 @@ class TransferOut(BaseModel):
     grasps: list[TransferGraspOut]
     stats: PlanStats
     watertight: bool
+    warnings: list[str] = Field(
+        default_factory=list, description="sentences about a usable but suspicious mesh (e.g. its unit)"
+    )
 
 
 class HealthOut(BaseModel):
-    status: str
+    status: str = Field(description="'ok', or 'degraded' (with status 503) when the database is unavailable")
     database: str
-    objects: int
-    parts: int
+    objects: int | None = Field(None, description="stored objects; absent when degraded")
+    parts: int | None = Field(None, description="stored parts; absent when degraded")
+    detail: str | None = Field(None, description="when degraded: what is wrong")
 
 
 class Problem(BaseModel):

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import os
 from functools import lru_cache
+from typing import Literal
 
 from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -36,6 +38,35 @@ class Settings(BaseSettings):
     )
     sqlite_busy_timeout_ms: int = Field(
         30_000, ge=0, description="How long a SQLite writer waits for the write lock before failing"
+    )
+    workers: int = Field(
+        default_factory=lambda: os.cpu_count() or 1,
+        ge=1,
+        le=32,
+        description="Heavy requests (POST /parts, /segment, /grasps, /transfer) computed at once; "
+        "default one per core",
+    )
+    max_queue: int = Field(
+        default_factory=lambda: os.cpu_count() or 1,
+        ge=0,
+        le=64,
+        description="Heavy requests allowed to wait for a worker; beyond it they get 503 with Retry-After",
+    )
+    request_timeout_s: float = Field(
+        60.0,
+        gt=0,
+        description="Time budget of a heavy request, waiting included; past it the work stops with 503",
+    )
+    protect: Literal["writes", "all"] = Field(
+        "writes",
+        description="With GTP_API_KEY set: 'writes' protects POST /parts and DELETE; 'all' also the "
+        "compute endpoints POST /segment, /grasps, /transfer",
+    )
+    db_pool_timeout_s: float = Field(
+        10.0, gt=0, description="How long a request waits for a free database connection (503 after)"
+    )
+    health_timeout_s: float = Field(
+        2.0, gt=0, description="Longest /health waits for the database before it answers degraded"
     )
     auto_migrate: bool = Field(True, description="`gtp serve` applies pending migrations before serving")
     log_level: str = Field("info", description="Log level of the server: debug, info, warning, error")

@@ -19,6 +19,7 @@ import trimesh
 from sqlalchemy.exc import IntegrityError
 
 from gtp.meshio import LoadedMesh, MeshError, UnsupportedFormat, load_mesh, normalise_format
+from service.admission import SingleFlight
 from service.errors import InvalidInput, InvalidMesh, NotFound, PayloadTooLarge, UnsupportedMediaType
 from service.ranking import PartIndex
 from service.settings import Settings
@@ -44,13 +45,20 @@ class Service:
     settings: Settings
     db: Database
     index: PartIndex
+    in_flight: SingleFlight = field(default_factory=SingleFlight)  # sha256s being stored right now
 
     @classmethod
     def from_settings(cls, settings: Settings | None = None) -> Service:
         from gtp.similarity import N_BYTES
 
         settings = settings or Settings()
-        db = Database(settings.database_url, busy_timeout_ms=settings.sqlite_busy_timeout_ms)
+        db = Database(
+            settings.database_url,
+            busy_timeout_ms=settings.sqlite_busy_timeout_ms,
+            workers=settings.workers,
+            pool_timeout_s=settings.db_pool_timeout_s,
+            probe_timeout_s=settings.health_timeout_s,
+        )
         return cls(settings=settings, db=db, index=PartIndex(N_BYTES))
 
     def close(self) -> None:
@@ -120,17 +128,45 @@ def store_object(
 ) -> StoredObject:
     """Segment the mesh, plan grasps per part and store it all in one transaction.
 
-    The same bytes again give the stored object back. The expensive work runs outside the write
-    lock; the write re-checks the sha256 under the lock (SQLite) or relies on the unique index (Postgres).
+    The same bytes again give the stored object back. Identical uploads in flight at once are computed
+    once: the others wait for the first and return what it stored. The expensive work runs outside the
+    write lock; the write re-checks the sha256 under the lock (SQLite) or relies on the unique index
+    (Postgres).
     """
+    sha256 = hashlib.sha256(data).hexdigest()
+    while True:
+        with service.db.read() as session:
+            existing = repositories.find_object_by_sha256(session, sha256)
+        if existing is not None:
+            return StoredObject(existing, created=False)
+        with service.in_flight.lead(sha256) as leader:
+            if leader:
+                return _compute_and_store(
+                    service,
+                    sha256,
+                    loaded,
+                    name=name,
+                    category=category,
+                    grasps_per_part=grasps_per_part,
+                    gripper_width=gripper_width,
+                    mu=mu,
+                )
+        # Another request was storing the same bytes: look again for its object (or take over).
+
+
+def _compute_and_store(
+    service: Service,
+    sha256: str,
+    loaded: LoadedMesh,
+    *,
+    name: str,
+    category: str | None,
+    grasps_per_part: int,
+    gripper_width: float,
+    mu: float,
+) -> StoredObject:
     from gtp.grasps import plan_part_grasps
     from gtp.similarity import occupancy_bits
-
-    sha256 = hashlib.sha256(data).hexdigest()
-    with service.db.read() as session:
-        existing = repositories.find_object_by_sha256(session, sha256)
-    if existing is not None:
-        return StoredObject(existing, created=False)
 
     mesh = loaded.mesh
     segmentation = segment(service, mesh)
@@ -211,8 +247,24 @@ def get_part(service: Service, part_id: int) -> PartRow:
 
 
 def health(service: Service) -> dict[str, object]:
-    with service.db.read() as session:
-        n_objects, n_parts = repositories.count_rows(session)
+    """What is stored, read with short timeouts; status 'degraded' (and no counts) when the database
+    does not answer in time."""
+    try:
+        with service.db.quick_read() as session:
+            n_objects, n_parts = repositories.count_rows(session)
+    except Exception as error:
+        from service.problems import as_service_error
+
+        if as_service_error(error) is None:
+            raise
+        log.warning("health: database unavailable: %s", str(error).splitlines()[0] if str(error) else error)
+        return {
+            "status": "degraded",
+            "database": service.db.kind,
+            "objects": None,
+            "parts": None,
+            "detail": "the database does not answer; requests that read or write will get 503 until it does",
+        }
     return {"status": "ok", "database": service.db.kind, "objects": n_objects, "parts": n_parts}
 
 

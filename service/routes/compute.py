@@ -7,18 +7,19 @@ from typing import Annotated
 from fastapi import APIRouter, Form
 
 from service import usecases, views
-from service.deps import FormatField, MeshField, MuField, Svc, WidthField, load_upload
+from service.deps import HEAVY, ExcludedIds, FormatField, MeshField, MuField, Svc, WidthField, load_upload
 from service.problems import PROBLEMS
 from service.schemas import PlanOut, SegmentOut, TransferOut
 
-router = APIRouter(tags=["compute"], responses=PROBLEMS)
+router = APIRouter(tags=["compute"], responses=PROBLEMS, dependencies=[HEAVY])
 
 
 @router.post("/segment", response_model=SegmentOut)
 def post_segment(svc: Svc, mesh: MeshField, file_format: FormatField = None) -> dict:
     """The mesh's superquadric parts and the part index of every face."""
     _, loaded = load_upload(svc, mesh, file_format)
-    return views.segment_view(usecases.segment(svc, loaded.mesh), loaded.watertight)
+    out = views.segment_view(usecases.segment(svc, loaded.mesh), loaded.watertight)
+    return {**out, "warnings": list(loaded.warnings)}
 
 
 @router.post("/grasps", response_model=PlanOut)
@@ -33,7 +34,7 @@ def post_grasps(
     """Grasps planned directly on the whole mesh, best quality first."""
     _, loaded = load_upload(svc, mesh, file_format)
     result = usecases.plan(svc, loaded.mesh, n, gripper_width=gripper_width, mu=mu)
-    return views.plan_view(result, loaded.watertight)
+    return {**views.plan_view(result, loaded.watertight), "warnings": list(loaded.warnings)}
 
 
 @router.post("/transfer", response_model=TransferOut)
@@ -44,7 +45,7 @@ def post_transfer(
     max_grasps: Annotated[int, Form(ge=1, le=10_000)] = 100,
     gripper_width: WidthField = 0.085,
     mu: MuField = 0.5,
-    exclude_object_id: Annotated[list[int] | None, Form()] = None,
+    exclude_object_id: ExcludedIds = None,
     method: Annotated[
         str,
         Form(
@@ -66,4 +67,4 @@ def post_transfer(
         exclude_object_ids=exclude_object_id or (),
         method=method,
     )
-    return views.transfer_view(outcome, loaded.watertight)
+    return {**views.transfer_view(outcome, loaded.watertight), "warnings": list(loaded.warnings)}

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Response
 
 from service import usecases
 from service.deps import Svc
@@ -11,7 +11,16 @@ from service.schemas import HealthOut
 router = APIRouter(tags=["service"])
 
 
-@router.get("/health", response_model=HealthOut)
-def health(svc: Svc) -> dict:
-    """Liveness and what is stored."""
-    return usecases.health(svc)
+@router.get(
+    "/health",
+    response_model=HealthOut,
+    response_model_exclude_none=True,
+    responses={503: {"model": HealthOut, "description": "the database cannot be reached (degraded)"}},
+)
+def health(svc: Svc, response: Response) -> dict:
+    """Liveness and what is stored; 503 with status 'degraded' when the database does not answer."""
+    body = usecases.health(svc)
+    if body["status"] != "ok":
+        response.status_code = 503
+        response.headers["Retry-After"] = "5"
+    return body

@@ -7,7 +7,22 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, Form, Query, Response
 
 from service import usecases, views
-from service.deps import FormatField, MeshField, MuField, Svc, WidthField, load_upload, require_key
+from service.deps import (
+    HEAVY,
+    CategoryField,
+    CategoryQuery,
+    FormatField,
+    MeshField,
+    MuField,
+    NameField,
+    ObjectId,
+    Offset,
+    PartId,
+    Svc,
+    WidthField,
+    load_upload,
+    require_key,
+)
 from service.problems import PROBLEMS
 from service.schemas import ObjectDetailOut, ObjectOut, PartDetailOut, PartOut, StoredObjectOut
 
@@ -19,14 +34,14 @@ router = APIRouter(tags=["store"])
     response_model=StoredObjectOut,
     status_code=201,
     responses={200: {"description": "the same bytes were already stored"}, **PROBLEMS},
-    dependencies=[Depends(require_key)],
+    dependencies=[Depends(require_key), HEAVY],
 )
 def post_parts(
     svc: Svc,
     response: Response,
     mesh: MeshField,
-    name: Annotated[str, Form(min_length=1, max_length=200)],
-    category: Annotated[str | None, Form(max_length=100)] = None,
+    name: NameField,
+    category: CategoryField = None,
     grasps_per_part: Annotated[int, Form(ge=0, le=1024)] = 64,
     gripper_width: WidthField = 0.085,
     mu: MuField = 0.5,
@@ -45,21 +60,21 @@ def post_parts(
         mu=mu,
     )
     response.status_code = 201 if stored.created else 200
-    return views.stored_object_view(stored.row)
+    return {**views.stored_object_view(stored.row), "warnings": list(loaded.warnings)}
 
 
 @router.get("/objects", response_model=list[ObjectOut])
 def get_objects(
     svc: Svc,
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
-    offset: Annotated[int, Query(ge=0)] = 0,
+    offset: Offset = 0,
 ) -> list[dict]:
     """Stored objects, oldest first."""
     return [views.object_view(r) for r in usecases.list_objects(svc, limit=limit, offset=offset)]
 
 
 @router.get("/objects/{object_id}", response_model=ObjectDetailOut, responses=PROBLEMS)
-def get_object(svc: Svc, object_id: int) -> dict:
+def get_object(svc: Svc, object_id: ObjectId) -> dict:
     """One stored object with its parts."""
     return views.object_detail_view(usecases.get_object(svc, object_id))
 
@@ -67,7 +82,7 @@ def get_object(svc: Svc, object_id: int) -> dict:
 @router.delete(
     "/objects/{object_id}", status_code=204, responses=PROBLEMS, dependencies=[Depends(require_key)]
 )
-def delete_object(svc: Svc, object_id: int) -> Response:
+def delete_object(svc: Svc, object_id: ObjectId) -> Response:
     """Remove the object with its parts and grasps."""
     usecases.delete_object(svc, object_id)
     return Response(status_code=204)
@@ -77,8 +92,8 @@ def delete_object(svc: Svc, object_id: int) -> Response:
 def get_parts(
     svc: Svc,
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
-    offset: Annotated[int, Query(ge=0)] = 0,
-    category: str | None = None,
+    offset: Offset = 0,
+    category: CategoryQuery = None,
 ) -> list[dict]:
     """Stored parts by id, optionally only those of objects of one category."""
     rows = usecases.list_parts(svc, limit=limit, offset=offset, category=category)
@@ -86,6 +101,6 @@ def get_parts(
 
 
 @router.get("/parts/{part_id}", response_model=PartDetailOut, responses=PROBLEMS)
-def get_part(svc: Svc, part_id: int) -> dict:
+def get_part(svc: Svc, part_id: PartId) -> dict:
     """One stored part with its grasps."""
     return views.part_detail_view(usecases.get_part(svc, part_id))
