@@ -1,0 +1,281 @@
+"""Reliability figures: write-lock time per grasp, memory per hostile request, 12 concurrent heavy transfers.
+
+Sections (all by default, or pick with --only):
+  lock     time the write transaction of one object with 2,048 grasps: bulk insert (what POST /parts does)
+           beside the one-ORM-object-per-grasp insert it replaced; SQLite, and GTP_DATABASE_URL if set
+  hostile  every case of tests/service/hostile_inputs.py against a real `gtp serve`: status, and the
+           server's peak RSS growth over its resting RSS during each request
+  load     12 concurrent POST /transfer of a ~160k-face capsule against a real `gtp serve` holding the
+           demo catalog: statuses (200 or 503 expected, never 500 or a hang), latencies, peak server RSS
+
+    .venv/bin/python bench/bench_reliability.py [--only lock,hostile,load] [--clients 12] [--faces 160000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import threading
+import time
+from collections import Counter
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+from _common import REPO, header, load_line, table
+
+sys.path.insert(0, str(REPO / "tests" / "service"))
+
+MB = 1024 * 1024
+
+
+class PeakRss:
+    """Polls a process's RSS every few milliseconds; `peak` since the last reset."""
+
+    def __init__(self, pid: int, every_s: float = 0.005) -> None:
+        import psutil
+
+        self.process = psutil.Process(pid)
+        self.every_s = every_s
+        self.peak = self.now()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._poll, daemon=True)
+        self._thread.start()
+
+    def now(self) -> int:
+        return int(self.process.memory_info().rss)
+
+    def reset(self) -> int:
+        self.peak = self.now()
+        return self.peak
+
+    def _poll(self) -> None:
+        while not self._stop.is_set():
+            try:
+                self.peak = max(self.peak, self.now())
+            except Exception:
+                return
+            time.sleep(self.every_s)
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join()
+
+
+# ---- lock ---------------------------------------------------------------------------------------
+def _new_parts(n_parts: int, per_part: int):  # -> list[repositories.NewPart]
+    import numpy as np
+
+    from gtp.grasps import Grasps
+    from gtp.superquadric import Superquadric
+    from service.store import repositories
+
+    rng = np.random.default_rng(0)
+    sq = Superquadric(np.ones(2), np.full(3, 0.02), np.eye(3), np.zeros(3))
+    return [
+        repositories.NewPart(
+            index=i,
+            superquadric=sq,
+            face_indices=np.arange(100),
+            points=rng.random((512, 3)),
+            occupancy=np.zeros(512, dtype=np.uint8),
+            grasps=Grasps(
+                rng.random((per_part, 2, 3)),
+                rng.random((per_part, 2, 3)),
+                rng.random(per_part),
+                rng.integers(0, 100, (per_part, 2)),
+            ),
+        )
+        for i in range(n_parts)
+    ]
+
+
+def _insert_one_orm_object_per_grasp(session, parts, sha256: str) -> None:
+    """The insert POST /parts used before: one GraspRow per grasp through the ORM unit of work."""
+    from service.store.models import GraspRow, ObjectRow, PartRow
+
+    row = ObjectRow(name="b", category=None, sha256=sha256, format="ply", n_faces=100, watertight=True)
+    for part in parts:
+        sq, g = part.superquadric, part.grasps
+        part_row = PartRow(
+            index=part.index, e1=1.0, e2=1.0, a1=0.02, a2=0.02, a3=0.02,
+            rotation=sq.rotation.ravel().tolist(), translation=sq.translation.tolist(), n_faces=100,
+            n_grasps=len(g), occupancy=b"\0" * 512,
+            face_indices=b"", points=b"",
+        )  # fmt: skip
+        part_row.grasps = [
+            GraspRow(contacts=c, normals=n, faces=f, width=w, quality=q)
+            for c, n, f, w, q in zip(
+                g.contacts.reshape(-1, 6).tolist(), g.normals.reshape(-1, 6).tolist(),
+                g.faces.tolist(), g.width.tolist(), g.quality.tolist(), strict=True,
+            )
+        ]  # fmt: skip
+        row.parts.append(part_row)
+    session.add(row)
+    session.flush()
+
+
+def bench_lock(url: str, n_parts: int = 8, per_part: int = 256, repeat: int = 3) -> list[str]:
+    from service.store import Database, repositories
+    from service.store.migrate import upgrade
+
+    upgrade(url)
+    db = Database(url)
+    parts = _new_parts(n_parts, per_part)
+    n = n_parts * per_part
+    best = {"bulk (now)": float("inf"), "ORM object per grasp (before)": float("inf")}
+    try:
+        for r in range(repeat):
+            for label in best:
+                sha = f"bench-{label[:4]}-{r}-{time.time_ns()}"
+                start = time.perf_counter()
+                with db.write() as session:
+                    if label.startswith("bulk"):
+                        repositories.insert_object(
+                            session, name="b", category=None, sha256=sha, format="ply", n_faces=100,
+                            watertight=True, parts=parts,
+                        )  # fmt: skip
+                    else:
+                        _insert_one_orm_object_per_grasp(session, parts, sha)
+                best[label] = min(best[label], time.perf_counter() - start)
+    finally:
+        db.dispose()
+    kind = url.split(":")[0].split("+")[0]
+    return [[kind, label, f"{n}", f"{t * 1e3:.1f}", f"{t / n * 1e3:.3f}"] for label, t in best.items()]
+
+
+# ---- a real server ------------------------------------------------------------------------------
+def start_server(folder: str, **settings: str):  # -> serve_process.ServeProcess
+    from serve_process import ServeProcess
+
+    env = {"GTP_DATABASE_URL": os.environ.get("GTP_DATABASE_URL", f"sqlite:///{folder}/bench.db")}
+    env.update({f"GTP_{k.upper()}": v for k, v in settings.items()})
+    return ServeProcess(env, Path(folder) / "serve.log")
+
+
+def bench_hostile(folder: str) -> None:
+    import httpx
+    from hostile_inputs import hostile_cases
+
+    server = start_server(folder)
+    rss = PeakRss(server.pid)
+    rows, worst, bad = [], 0, []
+    try:
+        with httpx.Client(base_url=server.url, timeout=120) as client:
+            client.get("/health")
+            for case in hostile_cases():
+                resting = rss.reset()
+                response = client.request(case.method, case.path, files=case.files, data=case.data or None)
+                time.sleep(0.02)  # let the poller see the end of the request
+                growth = max(0, rss.peak - resting)
+                worst = max(worst, growth)
+                ok = response.status_code in (200, 201) or (
+                    400 <= response.status_code < 500
+                    and response.headers.get("content-type", "").startswith("application/problem+json")
+                )
+                if not ok:
+                    bad.append(f"{case.name}: {response.status_code}")
+                rows.append([case.name, str(response.status_code), f"{growth / MB:.1f}"])
+            alive = client.get("/health").status_code == 200
+    finally:
+        rss.stop()
+        server.stop()
+    rows.sort(key=lambda r: -float(r[2]))
+    print(f"hostile cases: {len(rows)}; answers that were not 2xx or 4xx problem+json: {bad or 'none'}")
+    print(f"server alive afterwards: {alive}; largest peak RSS growth in one request: {worst / MB:.1f} MB")
+    table(rows[:12], ["case (12 largest)", "status", "peak RSS growth MB"])
+
+
+def dense_capsule_ply(faces: int) -> bytes:
+    import math
+
+    import trimesh
+
+    n = max(8, int(math.sqrt(faces / 2)))
+    mesh = trimesh.creation.capsule(height=0.12, radius=0.03, count=[n, n])
+    data = mesh.export(file_type="ply", encoding="binary")
+    print(f"query mesh: capsule with {len(mesh.faces)} faces, {len(data) / MB:.1f} MB binary PLY")
+    return data
+
+
+def bench_load(folder: str, clients: int, faces: int, timeout_s: float) -> None:
+    import subprocess
+
+    import httpx
+
+    env = {
+        **os.environ,
+        "GTP_DATABASE_URL": os.environ.get("GTP_DATABASE_URL", f"sqlite:///{folder}/bench.db"),
+    }
+    subprocess.run([sys.executable, "-m", "service.cli", "db", "upgrade"], env=env, check=True, cwd=REPO)
+    subprocess.run([sys.executable, "-m", "service.cli", "demo"], env=env, check=True, cwd=REPO,
+                   stdout=subprocess.DEVNULL)  # fmt: skip
+    data = dense_capsule_ply(faces)
+    server = start_server(folder, request_timeout_s=str(timeout_s))
+    rss = PeakRss(server.pid)
+    resting = rss.reset()
+    results: list[tuple[int | str, float]] = []
+
+    def one(_: int) -> tuple[int | str, float]:
+        start = time.perf_counter()
+        try:
+            response = httpx.post(server.url + "/transfer", files={"mesh": ("dense.ply", data)},
+                                  data={"max_grasps": "50"}, timeout=timeout_s + 120)  # fmt: skip
+            status: int | str = response.status_code
+        except httpx.HTTPError as error:
+            status = type(error).__name__
+        return status, time.perf_counter() - start
+
+    try:
+        workers = int(os.environ.get("GTP_WORKERS", os.cpu_count() or 1))
+        start = time.perf_counter()
+        with ThreadPoolExecutor(clients) as pool:
+            results = list(pool.map(one, range(clients)))
+        wall = time.perf_counter() - start
+        alive = httpx.get(server.url + "/health", timeout=5).status_code == 200
+    finally:
+        rss.stop()
+        server.stop()
+    counts = Counter(str(s) for s, _ in results)
+    print(
+        f"{clients} concurrent POST /transfer in {wall:.1f} s: statuses {dict(counts)}; server alive: {alive}"
+    )
+    for status in sorted(counts):
+        times = sorted(t for s, t in results if str(s) == status)
+        print(f"  {status}: latency min {times[0]:.1f} s, max {times[-1]:.1f} s")
+    growth = rss.peak - resting
+    print(
+        f"server RSS: resting {resting / MB:.0f} MB, peak {rss.peak / MB:.0f} MB, "
+        f"growth {growth / MB:.0f} MB = {growth / MB / max(1, workers):.0f} MB per heavy request "
+        f"in flight ({workers} workers)"
+    )
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--only", default="lock,hostile,load")
+    parser.add_argument("--clients", type=int, default=12)
+    parser.add_argument("--faces", type=int, default=160_000)
+    parser.add_argument("--timeout", type=float, default=60.0, help="GTP_REQUEST_TIMEOUT_S of the server")
+    args = parser.parse_args()
+    sections = set(args.only.split(","))
+    header("reliability")
+    with tempfile.TemporaryDirectory() as folder:
+        if "lock" in sections:
+            rows = bench_lock(f"sqlite:///{folder}/lock.db")
+            if os.environ.get("GTP_DATABASE_URL", "").startswith("postgresql"):
+                rows += bench_lock(os.environ["GTP_DATABASE_URL"])
+            table(rows, ["database", "grasp insert", "grasps", "write lock ms", "ms per grasp"])
+        if "hostile" in sections:
+            bench_hostile(folder)
+        if "load" in sections:
+            bench_load(folder, args.clients, args.faces, args.timeout)
+    print(load_line("load at end"))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
