@@ -21,6 +21,7 @@ from sqlalchemy.exc import IntegrityError
 from gtp.meshio import LoadedMesh, MeshError, UnsupportedFormat, load_mesh, normalise_format
 from service.admission import SingleFlight
 from service.errors import InvalidInput, InvalidMesh, NotFound, PayloadTooLarge, UnsupportedMediaType
+from service.problems import as_service_error
 from service.ranking import PartIndex
 from service.settings import Settings
 from service.store import Database, repositories
@@ -253,8 +254,6 @@ def health(service: Service) -> dict[str, object]:
         with service.db.quick_read() as session:
             n_objects, n_parts = repositories.count_rows(session)
     except Exception as error:
-        from service.problems import as_service_error
-
         if as_service_error(error) is None:
             raise
         log.warning("health: database unavailable: %s", str(error).splitlines()[0] if str(error) else error)
