@@ -258,7 +258,7 @@ def main() -> int:
     )
     parser.add_argument("--only", default="lock,hostile,load")
     parser.add_argument("--clients", type=int, default=12)
-    parser.add_argument("--faces", type=int, default=160_000)
+    parser.add_argument("--faces", type=int, default=170_000, help="about this many faces (a capsule)")
     parser.add_argument("--timeout", type=float, default=60.0, help="GTP_REQUEST_TIMEOUT_S of the server")
     args = parser.parse_args()
     sections = set(args.only.split(","))
