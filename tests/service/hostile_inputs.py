@@ -136,11 +136,9 @@ ASCII_TRIANGLE_PLY = (
 )
 
 
-def _mesh_cases() -> list[Case]:
-    stl = export(box(), "stl")
+def _scene_and_stl_cases() -> list[Case]:
     tri = np.array([[0, 0, 0], [0.1, 0, 0], [0, 0.1, 0]])
-    duplicate = np.array(box().faces.tolist() * 3)
-    out = [
+    return [
         Case(
             "glb instancing bomb", "POST", "/segment", {"mesh": ("bomb.glb", instancing_bomb())}, says="faces"
         ),
@@ -189,6 +187,11 @@ def _mesh_cases() -> list[Case]:
             {"mesh": ("m.stl", binary_stl(np.where(tri == 0.1, np.inf, tri)))},
         ),
         Case("single triangle", "POST", "/segment", {"mesh": ("m.stl", binary_stl(tri))}, says="flat"),
+    ]
+
+
+def _ply_obj_off_cases() -> list[Case]:
+    return [
         Case(
             "ply header claims 10^9 vertices",
             "POST",
@@ -249,6 +252,13 @@ def _mesh_cases() -> list[Case]:
                 )
             },
         ),
+    ]
+
+
+def _content_cases() -> list[Case]:
+    stl = export(box(), "stl")
+    duplicate = np.array(box().faces.tolist() * 3)
+    return [
         Case(
             "only duplicate faces of a box",
             "POST",
@@ -308,7 +318,6 @@ def _mesh_cases() -> list[Case]:
             expect=frozenset({415}),
         ),
     ]
-    return out
 
 
 def _field_cases() -> list[Case]:
@@ -355,6 +364,6 @@ def _field_cases() -> list[Case]:
 
 def hostile_cases() -> list[Case]:
     """Every hostile case, named uniquely."""
-    cases = _mesh_cases() + _field_cases()
+    cases = _scene_and_stl_cases() + _ply_obj_off_cases() + _content_cases() + _field_cases()
     assert len({c.name for c in cases}) == len(cases)
     return cases
