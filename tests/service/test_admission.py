@@ -10,7 +10,6 @@ import threading
 import httpx
 import pytest
 import sqlalchemy as sa
-from fastapi.testclient import TestClient
 from hostile_inputs import box, export, soup
 from sample_meshes import capsule
 
@@ -19,6 +18,12 @@ from service.api import create_app
 from service.settings import Settings
 
 PROBLEM = "application/problem+json"
+
+
+def TestClient(app, **kwargs):  # noqa: N802 (imported late: it warns about httpx on import)
+    from fastapi.testclient import TestClient as Client
+
+    return Client(app, **kwargs)
 
 
 def assert_unavailable(response, slug: str, says: str = "") -> dict:
