@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from gtp import tol
+from gtp.budget import check_budget
 from gtp.registration import PartAlignment, align_parts
 from gtp.similarity import part_size, proportions, shape_distribution
 from gtp.superquadric import Superquadric
@@ -100,6 +101,7 @@ def rank_by_alignment(
     size = max(part_size(target), tol.TINY)
     scored = []
     for index, (sq, points) in enumerate(sources[: max(ALIGN_CANDIDATES, top_k)]):
+        check_budget()
         alignment = align_parts(sq, points, target, target_points)
         fits = 1.0 if spans is None else fit_share(spans[index], alignment.linear, gripper_width)
         score = (

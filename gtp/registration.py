@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from gtp.budget import check_budget
 from gtp.superquadric import Superquadric
 
 # ICP steps, surface points used (at most), points used to screen the 24 layouts, and the share of
@@ -104,6 +105,7 @@ def _trimmed_icp(start: PartAlignment, src: np.ndarray, dst: np.ndarray) -> Part
     residual = float(distance.mean())
     cut = int(KEEP_SHARE * (len(distance) - 1))
     for _ in range(ICP_ITERATIONS):
+        check_budget()
         mapped = src @ linear.T + offset
         keep = distance <= np.partition(distance, cut)[cut]
         rotation, shift = kabsch(mapped[keep], dst[nearest[keep]])

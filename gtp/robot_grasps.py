@@ -9,6 +9,7 @@ import numpy as np
 import trimesh
 
 from gtp import tol
+from gtp.budget import check_budget
 from gtp.grasps import DEFAULT_MU, Grasps, assign_grasps, close_jaws, sample_grasp_candidates
 from gtp.gripper import Gripper, get_gripper
 from gtp.poses import CollisionChecker, PoseChoice, choose_poses, close_on_axes, grasp_centres
@@ -118,6 +119,7 @@ def plan_robot_grasps(
     kept: list[RobotGrasps] = []
     total = 0
     for _ in range(max_rounds):
+        check_budget()
         candidates = search.sample(max(8 * n, 256), mu, rng, faces)
         kept.append(search.pose(candidates, 2 * n - total, chunk=max(n, 32)))
         total += len(kept[-1])
@@ -159,6 +161,7 @@ def plan_part_robot_grasps(
     found: list[list[RobotGrasps]] = [[] for _ in range(p)]
     counts = np.zeros(p, dtype=np.int64)
     for _ in range(max_rounds):
+        check_budget()
         short = np.flatnonzero(counts < 2 * per_part)
         if len(short) == 0 or per_part <= 0:
             break

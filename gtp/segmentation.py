@@ -15,6 +15,7 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
+from gtp.budget import check_budget
 from gtp.fitting import FitResult, fit_superquadrics
 from gtp.rays import sample_surface
 from gtp.superquadric import Superquadric
@@ -120,6 +121,7 @@ class _Segmenter:
 
     def fit_drawn(self, drawn: list[np.ndarray]) -> list[FitResult]:
         """FitResult of each (n_f,) int drawn set, the ones not fitted before solved in one batch."""
+        check_budget()
         keys = [members.tobytes() for members in drawn]
         missing = {key: members for key, members in zip(keys, drawn, strict=True) if key not in self._fits}
         fits = fit_superquadrics([self.points[members] for members in missing.values()], retry_poor=False)
@@ -204,6 +206,7 @@ class _Segmenter:
             self.nodes[a].neighbours.add(b)
             self.nodes[b].neighbours.add(a)
         while len(active) > 1:
+            check_budget()
             pairs = []
             for a in sorted(active):
                 others = self.nodes[a].neighbours if p.neighbours == "adjacent" else active - {a}

@@ -8,6 +8,7 @@ import numpy as np
 import trimesh
 
 from gtp import tol
+from gtp.budget import check_budget
 from gtp.grasps import DEFAULT_GRIPPER_WIDTH, DEFAULT_MU, Grasps, close_jaws, perpendicular_basis
 from gtp.rays import RayCaster
 from gtp.registration import PartAlignment, align_parts
@@ -270,6 +271,7 @@ def _land_refined(
     e1, e2 = perpendicular_basis(axes[retry])
     for radius in (0.5 * slack, slack):
         for phi in np.linspace(0, 2 * np.pi, 6, endpoint=False):
+            check_budget()
             start = centres[retry] + radius * (np.cos(phi) * e1 + np.sin(phi) * e2)
             landed = _land_near(
                 caster,

@@ -77,6 +77,9 @@ class ObjectDetailOut(ObjectOut):
 class StoredObjectOut(BaseModel):
     object: ObjectOut
     parts: list[ObjectPartOut]
+    warnings: list[str] = Field(
+        default_factory=list, description="sentences about a usable but suspicious mesh (e.g. its unit)"
+    )
 
 
 class PartOut(ObjectPartOut):
@@ -97,6 +100,9 @@ class SegmentOut(BaseModel):
     parts: list[SegmentPartOut]
     labels: list[int] = Field(description="part index of every face of the uploaded mesh")
     watertight: bool
+    warnings: list[str] = Field(
+        default_factory=list, description="sentences about a usable but suspicious mesh (e.g. its unit)"
+    )
 
 
 class PlanStats(BaseModel):
@@ -117,6 +123,9 @@ class PlanOut(BaseModel):
     grasps: list[GraspOut]
     stats: RobotPlanStats
     watertight: bool
+    warnings: list[str] = Field(
+        default_factory=list, description="sentences about a usable but suspicious mesh (e.g. its unit)"
+    )
 
 
 class GripperBoxOut(BaseModel):
@@ -231,13 +240,17 @@ class TransferOut(BaseModel):
     grasps: list[TransferGraspOut]
     stats: TransferStats
     watertight: bool
+    warnings: list[str] = Field(
+        default_factory=list, description="sentences about a usable but suspicious mesh (e.g. its unit)"
+    )
 
 
 class HealthOut(BaseModel):
-    status: str
+    status: str = Field(description="'ok', or 'degraded' (with status 503) when the database is unavailable")
     database: str
-    objects: int
-    parts: int
+    objects: int | None = Field(None, description="stored objects; absent when degraded")
+    parts: int | None = Field(None, description="stored parts; absent when degraded")
+    detail: str | None = Field(None, description="when degraded: what is wrong")
 
 
 class Problem(BaseModel):

@@ -8,7 +8,7 @@ from __future__ import annotations
 import hashlib
 import logging
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import PurePath
 from typing import TYPE_CHECKING
 
@@ -17,8 +17,10 @@ import trimesh
 from sqlalchemy.exc import IntegrityError
 
 from gtp.meshio import LoadedMesh, MeshError, UnsupportedFormat, load_mesh, normalise_format
+from service.admission import SingleFlight
 from service.errors import InvalidMesh, NotFound, PayloadTooLarge, UnsupportedMediaType
 from service.part_index import PartIndex
+from service.problems import as_service_error
 from service.settings import Settings
 from service.store import Database, repositories
 from service.store.models import ObjectRow, PartRow
@@ -38,13 +40,20 @@ class Service:
     settings: Settings
     db: Database
     index: PartIndex
+    in_flight: SingleFlight = field(default_factory=SingleFlight)  # sha256s being stored right now
 
     @classmethod
     def from_settings(cls, settings: Settings | None = None) -> Service:
         from gtp.similarity import N_BYTES
 
         settings = settings or Settings()
-        db = Database(settings.database_url, busy_timeout_ms=settings.sqlite_busy_timeout_ms)
+        db = Database(
+            settings.database_url,
+            busy_timeout_ms=settings.sqlite_busy_timeout_ms,
+            workers=settings.workers,
+            pool_timeout_s=settings.db_pool_timeout_s,
+            probe_timeout_s=settings.health_timeout_s,
+        )
         return cls(settings=settings, db=db, index=PartIndex(N_BYTES))
 
     def close(self) -> None:
@@ -117,20 +126,50 @@ def store_object(
 
     gripper: a Gripper, preset name or JSON text (default robotiq-2f85); gripper_width overrides its opening.
 
-    The same bytes again give the stored object back. The expensive work runs outside the write
-    lock; the write re-checks the sha256 under the lock (SQLite) or relies on the unique index (Postgres).
+    The same bytes again give the stored object back. Identical uploads in flight at once are computed
+    once: the others wait for the first and return what it stored. The expensive work runs outside the
+    write lock; the write re-checks the sha256 under the lock (SQLite) or relies on the unique index
+    (Postgres).
     """
+    sha256 = hashlib.sha256(data).hexdigest()
+    while True:
+        with service.db.read() as session:
+            existing = repositories.find_object_by_sha256(session, sha256)
+        if existing is not None:
+            return StoredObject(existing, created=False)
+        with service.in_flight.lead(sha256) as leader:
+            if leader:
+                return _compute_and_store(
+                    service,
+                    sha256,
+                    loaded,
+                    name=name,
+                    category=category,
+                    grasps_per_part=grasps_per_part,
+                    gripper_width=gripper_width,
+                    mu=mu,
+                    gripper=gripper,
+                )
+        # Another request was storing the same bytes: look again for its object (or take over).
+
+
+def _compute_and_store(
+    service: Service,
+    sha256: str,
+    loaded: LoadedMesh,
+    *,
+    name: str,
+    category: str | None,
+    grasps_per_part: int,
+    gripper_width: float | None,
+    mu: float,
+    gripper: Gripper | str | None,
+) -> StoredObject:
     from gtp.robot_grasps import plan_part_robot_grasps
     from gtp.similarity import occupancy_bits
     from service.grippers import gripper_label, resolve_gripper
 
     gripper = resolve_gripper(gripper, gripper_width)
-
-    sha256 = hashlib.sha256(data).hexdigest()
-    with service.db.read() as session:
-        existing = repositories.find_object_by_sha256(session, sha256)
-    if existing is not None:
-        return StoredObject(existing, created=False)
 
     mesh = loaded.mesh
     segmentation = segment(service, mesh)
@@ -212,8 +251,22 @@ def get_part(service: Service, part_id: int) -> PartRow:
 
 
 def health(service: Service) -> dict[str, object]:
-    with service.db.read() as session:
-        n_objects, n_parts = repositories.count_rows(session)
+    """What is stored, read with short timeouts; status 'degraded' (and no counts) when the database
+    does not answer in time."""
+    try:
+        with service.db.quick_read() as session:
+            n_objects, n_parts = repositories.count_rows(session)
+    except Exception as error:
+        if as_service_error(error) is None:
+            raise
+        log.warning("health: database unavailable: %s", str(error).splitlines()[0] if str(error) else error)
+        return {
+            "status": "degraded",
+            "database": service.db.kind,
+            "objects": None,
+            "parts": None,
+            "detail": "the database does not answer; requests that read or write will get 503 until it does",
+        }
     return {"status": "ok", "database": service.db.kind, "objects": n_objects, "parts": n_parts}
 
 

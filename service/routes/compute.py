@@ -8,6 +8,8 @@ from fastapi import APIRouter, Form
 
 from service import transfer, usecases, views
 from service.deps import (
+    HEAVY,
+    ExcludedIds,
     FormatField,
     GripperField,
     MeshField,
@@ -21,14 +23,15 @@ from service.grippers import resolve_gripper
 from service.problems import PROBLEMS
 from service.schemas import PlanOut, SegmentOut, TransferOut
 
-router = APIRouter(tags=["compute"], responses=PROBLEMS)
+router = APIRouter(tags=["compute"], responses=PROBLEMS, dependencies=[HEAVY])
 
 
 @router.post("/segment", response_model=SegmentOut)
 def post_segment(svc: Svc, mesh: MeshField, file_format: FormatField = None) -> dict:
     """The mesh's superquadric parts and the part index of every face."""
     _, loaded = load_upload(svc, mesh, file_format)
-    return views.segment_view(usecases.segment(svc, loaded.mesh), loaded.watertight)
+    out = views.segment_view(usecases.segment(svc, loaded.mesh), loaded.watertight)
+    return {**out, "warnings": list(loaded.warnings)}
 
 
 @router.post("/grasps", response_model=PlanOut)
@@ -46,7 +49,7 @@ def post_grasps(
     hand = resolve_gripper(gripper, gripper_width)
     _, loaded = load_upload(svc, mesh, file_format)
     result = usecases.plan(svc, loaded.mesh, n, gripper=hand, mu=mu)
-    return views.plan_view(result, loaded.watertight, rank_by)
+    return {**views.plan_view(result, loaded.watertight, rank_by), "warnings": list(loaded.warnings)}
 
 
 @router.post("/transfer", response_model=TransferOut)
@@ -59,7 +62,7 @@ def post_transfer(
     gripper_width: WidthField = None,
     mu: MuField = 0.5,
     rank_by: RankByField = "quality",
-    exclude_object_id: Annotated[list[int] | None, Form()] = None,
+    exclude_object_id: ExcludedIds = None,
     method: Annotated[
         str,
         Form(
@@ -83,4 +86,4 @@ def post_transfer(
         method=method,
         rank_by=rank_by,
     )
-    return views.transfer_view(outcome, loaded.watertight)
+    return {**views.transfer_view(outcome, loaded.watertight), "warnings": list(loaded.warnings)}

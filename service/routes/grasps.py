@@ -8,7 +8,17 @@ from fastapi import APIRouter, File, Query, Response, UploadFile
 
 from gtp.gripper import DEFAULT_GRIPPER, PRESETS
 from service import export, views
-from service.deps import FormatField, GripperField, MeshField, MuField, Svc, WidthField, load_upload
+from service.deps import (
+    HEAVY,
+    FormatField,
+    GripperField,
+    MeshField,
+    MuField,
+    ObjectId,
+    Svc,
+    WidthField,
+    load_upload,
+)
 from service.errors import InvalidInput
 from service.grippers import resolve_gripper
 from service.poses import evaluate, parse_poses
@@ -32,7 +42,7 @@ def get_grippers() -> dict:
     }
 
 
-@router.post("/grasps/evaluate", response_model=EvaluateOut)
+@router.post("/grasps/evaluate", response_model=EvaluateOut, dependencies=[HEAVY])
 def post_evaluate(
     svc: Svc,
     mesh: MeshField,
@@ -59,7 +69,7 @@ def post_evaluate(
 )
 def get_object_grasps(
     svc: Svc,
-    object_id: int,
+    object_id: ObjectId,
     format: Annotated[Literal["json", "acronym"], Query(description="json, or acronym: HDF5")] = "json",
 ) -> Response | dict:
     """Every stored grasp of the object: v2 JSON, or an HDF5 file in the ACRONYM layout."""

@@ -109,11 +109,12 @@ def insert_object(
         )
     session.add(row)
     session.flush()
+    # Grasps go in as one multi-row INSERT rather than one ORM object each: the write lock is held for
+    # a fraction of the time (bench/bench_reliability.py measures it).
     grasp_rows = [
         g for part, part_row in zip(parts, row.parts, strict=True) for g in _grasp_rows(part, part_row.id)
     ]
     if grasp_rows:
-        # One executemany for every grasp of the object.
         session.execute(sa.insert(GraspRow), grasp_rows)
     return row
 
