@@ -235,7 +235,50 @@ def add_transfer_command(subparsers: Subparsers) -> None:
     parser.set_defaults(func=_transfer)
 
 
-from service.evaluation import add_eval_command  # noqa: E402 (listed with the others below)
+# ---- eval ---------------------------------------------------------------------------------------
+def add_eval_command(subparsers: Subparsers) -> None:
+    """`gtp eval`: the leave-one-out evaluation (service/evaluation/) on the catalog or a mesh folder."""
+
+    def run(args: argparse.Namespace) -> int:
+        from gtp.transfer import METHODS
+        from service.evaluation import Protocol, run_eval
+
+        methods = args.methods.split(",") if args.methods else list(METHODS)
+        unknown = [m for m in methods if m not in METHODS]
+        if unknown:
+            print(
+                f"unknown method(s) {', '.join(unknown)}; choose from {', '.join(METHODS)}", file=sys.stderr
+            )
+            return 2
+        protocol = Protocol(
+            tuple(methods), seed=args.seed, top_k=args.top_k, grasps_per_part=args.grasps_per_part
+        )
+        return run_eval(
+            protocol,
+            meshes=Path(args.meshes) if args.meshes else None,
+            out=Path(args.out) if args.out else None,
+            names=args.objects.split(",") if args.objects else None,
+            progress=not args.no_progress,
+        )
+
+    parser = subparsers.add_parser(
+        "eval", help="run the study's leave-one-out protocol (Table 1) and write a report"
+    )
+    parser.add_argument("--meshes", help="a folder of meshes to evaluate instead of the demo catalog")
+    parser.add_argument(
+        "--out", help="output folder for report.md, results.json and the figure "
+        "(default eval-out/catalog or eval-out/meshes)"
+    )  # fmt: skip
+    parser.add_argument("--methods", help="comma-separated transfer methods (default: all)")
+    parser.add_argument("--objects", help="comma-separated object names to keep (default: all)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of every random step (default 0)")
+    parser.add_argument(
+        "--top-k", type=int, default=3, help="stored parts matched per query part (default 3)"
+    )
+    parser.add_argument("--grasps-per-part", type=int, default=64, help="grasps stored per part (default 64)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.set_defaults(func=run)
+
 
 SUBCOMMANDS: list[Callable[[Subparsers], None]] = [
     add_serve_command,

@@ -1,106 +1,225 @@
-"""`gtp eval`: a reduced run end to end, its report consistent with its JSON, repeatable under a seed."""
+"""`gtp eval`: a reduced run end to end, its report consistent with its JSON, repeatable under a seed.
+
+Runs on the test database (SQLite, or Postgres through GTP_TEST_DATABASE_URL).
+"""
 
 from __future__ import annotations
 
 import json
+import math
 import re
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
+import sqlalchemy as sa
 
 from service.cli import main
-from service.evaluation import catalog_objects, evaluate, write_outputs
+from service.evaluation import Protocol, catalog_objects, evaluate, folder_objects, write_outputs
+from service.evaluation.loading import read_manifest
+from service.evaluation.plots import FIGURE_NAME
+from service.evaluation.split import (
+    CATALOG,
+    DEVELOPMENT,
+    DEVELOPMENT_MESHES,
+    HELD_OUT,
+    HELD_OUT_MESHES,
+    split_by_rule,
+)
 
-TIMING_KEYS = {"query_ms", "direct_ms"}
+MESHES = Path(__file__).resolve().parents[2] / ".." / "shared" / "meshes"
+# Figures that measure the machine, not the method: left out of the determinism comparison.
+VOLATILE = {"query_ms", "direct_ms", "store_ms", "elapsed_s", "date", "query_ms_median", "direct_ms_median"}
+# "Same seed, same numbers" holds to about 1e-8 across machines (BLAS and libm differ in the last bits).
+DETERMINISM_TOLERANCE = 1e-8
+PROTOCOL = Protocol(("paper", "gtp"), seed=0, grasps_per_part=12)
 
 
-def run(database_url, tmp_path, name):
-    objects = catalog_objects(["lightbulb", "screwdriver"])
+def _clean(database_url: str) -> None:
+    engine = sa.create_engine(database_url)
+    with engine.begin() as connection:
+        for table in ("grasps", "parts", "objects"):
+            connection.execute(sa.text(f"DELETE FROM {table}"))
+    engine.dispose()
+
+
+def _run(database_url, out):
+    _clean(database_url)
     report = evaluate(
-        objects,
-        methods=["paper", "gtp"],
-        workdir=tmp_path / name,
-        seed=0,
-        grasps_per_part=12,
+        catalog_objects(["lightbulb", "screwdriver"]),
+        PROTOCOL,
+        workdir=out,
         progress=False,
         database_url=database_url,
     )
-    write_outputs(report, tmp_path / name, "reduced eval")
+    write_outputs(report, out, "reduced eval")
+    _clean(database_url)
     return report
 
 
 @pytest.fixture(scope="module")
 def reduced(tmp_path_factory, database_url):
-    import sqlalchemy as sa
-
-    def clean():
-        engine = sa.create_engine(database_url)
-        with engine.begin() as connection:
-            for table in ("grasps", "parts", "objects"):
-                connection.execute(sa.text(f"DELETE FROM {table}"))
-        engine.dispose()
-
     tmp = tmp_path_factory.mktemp("eval")
-    clean()
-    first = run(database_url, tmp, "first")
-    clean()
-    second = run(database_url, tmp, "second")
-    clean()
-    return tmp, first, second
+    return tmp, _run(database_url, tmp / "first"), _run(database_url, tmp / "second")
 
 
-def test_the_report_files_are_written(reduced):
-    tmp, report, _ = reduced
+def test_the_report_files_are_written_with_one_figure(reduced):
+    tmp, _, _ = reduced
     out = tmp / "first"
     assert (out / "report.md").exists() and (out / "results.json").exists()
-    pngs = sorted(p.name for p in out.glob("hist_*.png"))
-    assert pngs == [f"hist_{m}_{o}.png" for m in ("gtp", "paper") for o in ("lightbulb", "screwdriver")]
-    assert all((out / p).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in pngs)
+    assert sorted(p.name for p in out.glob("*.png")) == [FIGURE_NAME]
+    assert (out / FIGURE_NAME).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     saved = json.loads((out / "results.json").read_text())
-    assert saved["settings"]["seed"] == 0 and saved["commit"]
-    assert "Seed 0" in (out / "report.md").read_text()
+    assert saved["settings"]["seed"] == 0
+    assert re.fullmatch(r"[0-9a-f]{7,}(-dirty)?|unknown", saved["commit"])
+    text = (out / "report.md").read_text()
+    assert f"Commit `{saved['commit']}`" in text and "Seed 0" in text
+    assert f"![quality histograms]({FIGURE_NAME})" in text
 
 
-def test_figures_are_what_their_definitions_say(reduced):
+def test_the_report_speaks_to_users_and_marks_tuned_data(reduced):
+    tmp, _, _ = reduced
+    text = (tmp / "first" / "report.md").read_text()
+    assert not re.search(r"\bissue\b", text, flags=re.IGNORECASE)
+    assert "## Demo catalog (in-sample)" in text
+    assert "valid = faithful + adapted" in text
+    widest = max(line.count("|") - 1 for line in text.splitlines() if line.startswith("|"))
+    assert widest <= 11
+
+
+def test_fidelity_counts_and_shares_are_what_their_definitions_say(reduced):
     _, report, _ = reduced
     assert len(report["results"]) == 4
     for r in report["results"]:
-        assert r["attempted"] > 0
-        assert len(r["valid_qualities"]) == r["valid"]
+        assert 0 <= r["faithful"] <= r["valid"] <= r["attempted"] and r["attempted"] > 0
+        assert r["faithful"] + r["adapted"] == r["valid"]
+        assert len(r["faithful_qualities"]) == r["faithful"] and len(r["adapted_qualities"]) == r["adapted"]
         assert r["p_valid"] == pytest.approx(r["valid"] / r["attempted"])
-        assert r["quality_all"] == pytest.approx(sum(r["valid_qualities"]) / r["attempted"])
-        assert r["quality_valid"] == pytest.approx(np.mean(r["valid_qualities"]))
+        assert r["faithful_of_attempted"] == pytest.approx(r["faithful"] / r["attempted"])
+        assert r["faithful_of_valid"] == pytest.approx(r["faithful"] / r["valid"] if r["valid"] else 0.0)
+        valid_q = r["faithful_qualities"] + r["adapted_qualities"]
+        assert r["quality_all"] == pytest.approx(sum(valid_q) / r["attempted"])
+        assert r["quality_all_faithful"] == pytest.approx(sum(r["faithful_qualities"]) / r["attempted"])
+        assert r["quality_valid"] == pytest.approx(np.mean(valid_q))
+        assert r["quality_faithful"] == pytest.approx(np.mean(r["faithful_qualities"]))
         assert r["quality_precomputed"] == pytest.approx(np.mean(r["precomputed_qualities"]))
-        assert all(0 < q <= 1 for q in r["valid_qualities"])
-        # Invalid transfers count as zero, so "all" can never beat "valid".
-        assert r["quality_all"] <= r["quality_valid"] + 1e-12
+        assert all(0 < q <= 1 for q in valid_q)
+        assert r["n_returned"] == r["valid"] + r["n_planned"]
+        # Invalid (and, faithful-only, adapted) transfers count as zero: "all" never beats its mean.
+        assert r["quality_all_faithful"] <= r["quality_all"] <= r["quality_valid"] + 1e-12
+        for key, share in r["retrieval"].items():
+            assert share is None or 0 <= share <= 1, key
+        assert r["retrieval"]["top1_category_or_kind"] <= r["retrieval"]["top3_category_or_kind"]
 
 
-def test_the_markdown_table_prints_the_json_numbers(reduced):
+def test_the_pooled_shares_come_from_the_per_object_counts(reduced):
+    _, report, _ = reduced
+    assert list(report["sets"]) == [CATALOG]  # one set: no separate pooled group
+    for method in PROTOCOL.methods:
+        rows = [r for r in report["results"] if r["method"] == method]
+        pooled = report["summary"][CATALOG][method]
+        attempted = sum(r["attempted"] for r in rows)
+        assert pooled["faithful"] == sum(r["faithful"] for r in rows)
+        assert pooled["faithful_of_attempted"] == pytest.approx(pooled["faithful"] / attempted)
+        assert pooled["faithful_of_valid"] == pytest.approx(pooled["faithful"] / pooled["valid"])
+        assert pooled["p_valid"] == pytest.approx(sum(r["valid"] for r in rows) / attempted)
+        assert pooled["planned"] == sum(r["n_planned"] for r in rows)
+
+
+def _row(section: str, name: str, method: str) -> list[str]:
+    line = next(x for x in section.splitlines() if x.startswith(f"| {name} | {method} |"))
+    return [c.strip() for c in line.strip("|").split("|")]
+
+
+def test_the_markdown_tables_print_the_json_numbers(reduced):
     tmp, report, _ = reduced
     text = (tmp / "first" / "report.md").read_text()
+    table1 = text.split("### Table 1 columns")[1].split("###")[0]
+    fidelity = text.split("### Fidelity")[1].split("###")[0]
     for r in report["results"]:
-        section = text.split(f"## Method `{r['method']}`")[1].split("## ")[0]
-        row = next(line for line in section.splitlines() if line.startswith(f"| {r['name']} "))
-        cells = [c.strip() for c in row.strip("|").split("|")]
-        assert cells[1] == f"{r['p_valid']:.2f}"
-        assert cells[3] == f"{r['quality_all']:.3f}"
-        assert cells[5] == f"{r['quality_valid']:.3f}"
-        assert cells[7] == f"{r['quality_precomputed']:.3f}"
-        assert cells[9] == str(r["attempted"])
-    pooled = report["summary"]["gtp"]
-    match = re.search(r"Pooled P\(valid\) ([0-9.]+) \((\d+) of (\d+)\)", text.split("## Method `gtp`")[1])
-    assert match and int(match.group(2)) == pooled["valid"] and int(match.group(3)) == pooled["attempted"]
+        cells = _row(table1, r["name"], r["method"])
+        # object, method, then ours beside the study's: P(valid), q all, q valid, q precomputed.
+        assert cells[2::2] == [
+            f"{r['p_valid']:.2f}",
+            f"{r['quality_all']:.3f}",
+            f"{r['quality_valid']:.3f}",
+            f"{r['quality_precomputed']:.3f}",
+        ]
+        cells = _row(fidelity, r["name"], r["method"])
+        assert cells[2:8] == [
+            str(r["attempted"]),
+            str(r["valid"]),
+            str(r["faithful"]),
+            f"{r['faithful_of_attempted']:.2f}",
+            f"{r['faithful_of_valid']:.2f}",
+            f"{r['quality_faithful']:.3f}",
+        ]
+    summary = text.split("## Summary")[1].split("## ")[0]
+    for method in PROTOCOL.methods:
+        pooled = report["summary"][CATALOG][method]
+        cells = _row(summary, "Demo catalog (in-sample)", method)
+        assert cells[3:6] == [
+            f"{pooled['p_valid']:.2f}",
+            f"{pooled['faithful_of_attempted']:.2f}",
+            f"{pooled['faithful_of_valid']:.2f}",
+        ]
 
 
-def test_the_same_seed_gives_the_same_numbers(reduced):
+def _assert_close(a, b, where="report"):
+    """Equal structure, equal ints and strings, floats within DETERMINISM_TOLERANCE."""
+    if isinstance(a, dict):
+        assert a.keys() == b.keys(), where
+        for key in a:
+            if key not in VOLATILE:
+                _assert_close(a[key], b[key], f"{where}.{key}")
+    elif isinstance(a, list):
+        assert len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            _assert_close(x, y, f"{where}[{i}]")
+    elif isinstance(a, float) and not isinstance(b, bool):
+        assert math.isclose(a, b, rel_tol=DETERMINISM_TOLERANCE, abs_tol=DETERMINISM_TOLERANCE), where
+    else:
+        assert a == b, where
+
+
+def test_the_same_seed_gives_the_same_numbers_to_about_1e_8(reduced):
     _, first, second = reduced
-    strip = [{k: v for k, v in r.items() if k not in TIMING_KEYS} for r in first["results"]]
-    again = [{k: v for k, v in r.items() if k not in TIMING_KEYS} for r in second["results"]]
-    assert strip == again
+    _assert_close(first, second)
+
+
+def test_without_matplotlib_the_report_is_written_and_says_the_figure_was_skipped(
+    reduced, tmp_path, monkeypatch
+):
+    _, report, _ = reduced
+    # A None entry in sys.modules makes `import matplotlib` raise ImportError, as when it is not installed.
+    monkeypatch.setitem(sys.modules, "matplotlib", None)
+    monkeypatch.setitem(sys.modules, "matplotlib.pyplot", None)
+    assert write_outputs(report, tmp_path, "no plots") is None
+    assert not list(tmp_path.glob("*.png"))
+    assert json.loads((tmp_path / "results.json").read_text())["results"] == report["results"]
+    text = (tmp_path / "report.md").read_text()
+    assert "The figure was skipped: matplotlib is not installed" in text and "![" not in text
+
+
+def test_the_split_is_disjoint_follows_its_rule_and_holds_a_third_out():
+    development, held_out = set(DEVELOPMENT_MESHES), set(HELD_OUT_MESHES)
+    assert not development & held_out
+    assert split_by_rule(development | held_out) == (sorted(development), sorted(held_out))
+    assert len(held_out) == len(development | held_out) // 3
+
+
+def test_the_split_covers_the_manifest_and_tags_the_objects():
+    if not (MESHES / "MANIFEST.tsv").exists():
+        pytest.skip(f"the real meshes are not at {MESHES}")
+    assert set(read_manifest(MESHES)) == set(DEVELOPMENT_MESHES) | set(HELD_OUT_MESHES)
+    objects = {o.name: o for o in folder_objects(MESHES, ["objsim_mug", "objsim_knife"])}
+    assert objects["objsim_mug"].subset == HELD_OUT and objects["objsim_mug"].category == "mug"
+    assert objects["objsim_knife"].subset == DEVELOPMENT and objects["objsim_knife"].face_labels is not None
 
 
 def test_bad_arguments_are_refused_with_a_message(tmp_path, capsys):
     assert main(["eval", "--methods", "nonsense", "--out", str(tmp_path)]) == 2
     assert "unknown method" in capsys.readouterr().err
     assert main(["eval", "--meshes", str(tmp_path / "missing"), "--out", str(tmp_path)]) == 2
+    assert "not a folder" in capsys.readouterr().err

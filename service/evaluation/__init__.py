@@ -1,0 +1,64 @@
+"""`gtp eval`: the study's leave-one-out protocol (its Table 1), through the code path of POST /transfer.
+
+loading  : the objects (the demo catalog, or a folder of meshes with its manifest and part labels)
+split    : the committed development / held-out split of the real meshes
+protocol : store every object, query each against all the others, time direct planning beside it
+metrics  : the figures of one query (fidelity, quality, retrieval) and their pooled summaries
+report   : report.md and results.json; plots: the one histogram figure (matplotlib is optional)
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from service.evaluation.loading import EvalObject, catalog_objects, folder_objects
+from service.evaluation.plots import INSTALL_HINT
+from service.evaluation.protocol import Protocol, evaluate
+from service.evaluation.report import STUDY_TABLE_1, render_markdown, write_outputs
+
+__all__ = [
+    "STUDY_TABLE_1",
+    "EvalObject",
+    "Protocol",
+    "catalog_objects",
+    "evaluate",
+    "folder_objects",
+    "render_markdown",
+    "run_eval",
+    "write_outputs",
+]
+
+
+def run_eval(
+    protocol: Protocol,
+    *,
+    meshes: Path | None,
+    out: Path | None,
+    names: list[str] | None = None,
+    progress: bool = True,
+) -> int:
+    """Run the evaluation on the catalog (meshes None) or a folder, write the report; an exit status."""
+    if meshes is not None and not meshes.is_dir():
+        print(f"--meshes {meshes} is not a folder of meshes", file=sys.stderr)
+        return 2
+    if meshes is not None:
+        objects = folder_objects(meshes, names)
+        out = out or Path("eval-out") / "meshes"
+        title = f"gtp eval: leave-one-out on the meshes in {meshes.name}/"
+    else:
+        objects = catalog_objects(names)
+        out = out or Path("eval-out") / "catalog"
+        title = "gtp eval: the study's Table 1 protocol on the demo catalog"
+    if len(objects) < 2:
+        print("the evaluation needs at least two objects", file=sys.stderr)
+        return 2
+    report = evaluate(objects, protocol, workdir=out, progress=progress)
+    figure = write_outputs(report, out, title)
+    for stale in out.glob("eval.db*"):
+        stale.unlink()
+    text = render_markdown(report, title, figure.name if figure else None)
+    print("## Summary" + text.partition("## Summary")[2].split("\n## ")[0])
+    drawn = f"the figure {figure}" if figure else f"no figure (matplotlib is not installed: {INSTALL_HINT})"
+    print(f"\nwrote {out / 'report.md'}, {out / 'results.json'} and {drawn}")
+    return 0
