@@ -45,31 +45,25 @@ def _weights(values: list[float], total: int) -> np.ndarray:
 def _draw_object(ax: Any, rows: dict[str, dict[str, Any]]) -> None:
     """One subplot: shares of each method's valid grasps and of the stored ones per quality bin."""
     any_row = next(iter(rows.values()))
-    ax.hist(
-        any_row["precomputed_qualities"], bins=_BINS, histtype="step", linewidth=1.4, color=PRECOMPUTED[1],
-        weights=_weights(any_row["precomputed_qualities"], any_row["n_precomputed"]),
-    )  # fmt: skip
+    line = {"bins": _BINS, "histtype": "step", "linewidth": 1.4, "zorder": 3}  # lines drawn over the bars
+    stored = any_row["precomputed_qualities"]
+    ax.hist(stored, color=PRECOMPUTED[1], weights=_weights(stored, len(stored)), **line)
     if "paper" in rows:
-        paper = rows["paper"]
-        valid = paper["faithful_qualities"] + paper["adapted_qualities"]
-        ax.hist(
-            valid,
-            bins=_BINS,
-            histtype="step",
-            linewidth=1.4,
-            color=PAPER[1],
-            weights=_weights(valid, len(valid)),
-        )
+        valid = rows["paper"]["faithful_qualities"] + rows["paper"]["adapted_qualities"]
+        ax.hist(valid, color=PAPER[1], weights=_weights(valid, len(valid)), **line)
     if "gtp" in rows:
-        gtp = rows["gtp"]
-        n = gtp["valid"]
+        series = [rows["gtp"]["faithful_qualities"], rows["gtp"]["adapted_qualities"]]
+        n = len(series[0]) + len(series[1])
         ax.hist(
-            [gtp["faithful_qualities"], gtp["adapted_qualities"]], bins=_BINS, stacked=True, alpha=0.55,
+            series,
+            bins=_BINS,
+            stacked=True,
+            alpha=0.55,
             color=[GTP_FAITHFUL[1], GTP_ADAPTED[1]],
-            weights=[_weights(gtp["faithful_qualities"], n), _weights(gtp["adapted_qualities"], n)],
-        )  # fmt: skip
+            weights=[_weights(values, n) for values in series],
+        )
     tag = SUBSET_TAGS.get(any_row["subset"] or "", "")
-    ax.set_title(f"{any_row['name']}" + (f" ({tag})" if tag else ""), fontsize=8)
+    ax.set_title(any_row["name"] + (f" ({tag})" if tag else ""), fontsize=8)
     ax.tick_params(labelsize=7)
     ax.set_xlim(0, 1)
 

@@ -150,7 +150,8 @@ def _summary_tables(report: dict[str, Any]) -> list[str]:
         "Retrieval: the share of an object's query parts whose best match (top-1), or any of its best "
         "three (top-3), comes from an object of the same category, or is of the same primitive kind "
         "or the same category; the mean over objects. Same-category figures are over the objects "
-        "whose category is stored (in brackets).",
+        "whose category is stored (in brackets), the others over every object, so a same-category "
+        "share can exceed the category-or-kind share beside it.",
         "",
         *_table(
             ["set", "method", "objects (category stored)"] + [t for _, t in RETRIEVAL_COLUMNS], retrieval
