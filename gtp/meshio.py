@@ -63,6 +63,16 @@ class LoadedMesh:
     n_input_faces: int
     warnings: tuple[str, ...] = ()
 
+    def input_labels(self, labels: np.ndarray, dropped: int = -1) -> np.ndarray:
+        """(n_input_faces,) int per-face values of the cleaned mesh carried back to the uploaded faces.
+
+        labels  : (f,) int one value per face of `mesh` (e.g. part labels)
+        dropped : the value given to uploaded faces that cleaning dropped (degenerate or duplicate)
+        """
+        out = np.full(self.n_input_faces, dropped, dtype=np.int64)
+        out[self.input_faces] = np.asarray(labels, dtype=np.int64)
+        return out
+
 
 def normalise_format(file_type: str | None) -> str:
     """The canonical format name for an extension or format field ('.STL' -> 'stl').

@@ -98,7 +98,10 @@ class SegmentPartOut(BaseModel):
 
 class SegmentOut(BaseModel):
     parts: list[SegmentPartOut]
-    labels: list[int] = Field(description="part index of every face of the uploaded mesh")
+    labels: list[int] = Field(
+        description="part index of every face of the uploaded mesh, in upload order; -1 for a face gtp "
+        "dropped as degenerate (zero area) or as a duplicate of another face"
+    )
     watertight: bool
     warnings: list[str] = Field(
         default_factory=list, description="sentences about a usable but suspicious mesh (e.g. its unit)"

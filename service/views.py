@@ -92,14 +92,16 @@ def part_detail_view(row: PartRow) -> dict[str, Any]:
     return {**part_view(row), "grasps": grasps}
 
 
-def segment_view(segmentation: Any, watertight: bool) -> dict[str, Any]:
+def segment_view(segmentation: Any, loaded: Any) -> dict[str, Any]:
+    """POST /segment: the parts, and the part of every uploaded face (-1 where gtp dropped the face as
+    degenerate or a duplicate)."""
     return {
         "parts": [
             {"index": p.index, "superquadric": superquadric_view(p.superquadric), "n_faces": p.n_faces}
             for p in segmentation.parts
         ],
-        "labels": np.asarray(segmentation.face_labels).tolist(),
-        "watertight": watertight,
+        "labels": loaded.input_labels(segmentation.face_labels).tolist(),
+        "watertight": loaded.watertight,
     }
 
 

@@ -30,7 +30,7 @@ router = APIRouter(tags=["compute"], responses=PROBLEMS, dependencies=[HEAVY])
 def post_segment(svc: Svc, mesh: MeshField, file_format: FormatField = None) -> dict:
     """The mesh's superquadric parts and the part index of every face."""
     _, loaded = load_upload(svc, mesh, file_format)
-    out = views.segment_view(usecases.segment(svc, loaded.mesh), loaded.watertight)
+    out = views.segment_view(usecases.segment(svc, loaded.mesh), loaded)
     return {**out, "warnings": list(loaded.warnings)}
 
 

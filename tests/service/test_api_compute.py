@@ -248,3 +248,23 @@ def test_openapi_and_docs_are_served(client) -> None:
     spec = client.get("/openapi.json").json()
     assert {"/parts", "/transfer", "/segment", "/grasps", "/objects/{object_id}"} <= set(spec["paths"])
     assert client.get("/docs").status_code == 200
+
+
+def test_segment_gives_one_label_per_uploaded_face_even_when_faces_are_dropped(client) -> None:
+    mesh = sm.capsule()
+    faces = np.asarray(mesh.faces)
+    # A degenerate face (two equal corners) and a duplicate of face 5, inserted among the others.
+    degenerate = [[faces[0][0], faces[0][0], faces[0][1]]]
+    uploaded = np.concatenate([faces[:3], degenerate, faces[3:10], faces[5:6], faces[10:]])
+    data = sm.export(trimesh.Trimesh(mesh.vertices, uploaded, process=False), "ply")
+    body = client.post("/segment", files={"mesh": ("c.ply", data)}).json()
+    labels = np.array(body["labels"])
+    assert len(labels) == len(uploaded)
+    assert labels[3] == -1, "the degenerate face is dropped"
+    kept = np.flatnonzero(labels >= 0)
+    assert len(kept) == len(faces)
+    assert labels[3 + 1 + 7] in (-1, labels[3 + 1 + 2]), "the duplicate is dropped or labelled as its twin"
+    # Every kept face carries the label of the same face uploaded without the extra ones.
+    plain = client.post("/segment", files={"mesh": ("p.ply", sm.export(mesh, "ply"))}).json()["labels"]
+    original_of = np.concatenate([np.arange(3), [-1], np.arange(3, 10), [-1], np.arange(10, len(faces))])
+    assert all(labels[i] == plain[original_of[i]] for i in kept)
