@@ -31,7 +31,7 @@ test: setup
 lint: setup
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
-	$(BIN)/mypy gtp/
+	$(BIN)/mypy gtp/ service/
 
 clean:
 	rm -rf $(VENV) gtp.db gtp.db-wal gtp.db-shm

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-from functools import lru_cache
 from typing import Literal
 
 from pydantic import Field
@@ -70,14 +69,3 @@ class Settings(BaseSettings):
     )
     auto_migrate: bool = Field(True, description="`gtp serve` applies pending migrations before serving")
     log_level: str = Field("info", description="Log level of the server: debug, info, warning, error")
-
-    @property
-    def database_kind(self) -> str:
-        """'sqlite' or 'postgresql'."""
-        return "sqlite" if self.database_url.startswith("sqlite") else "postgresql"
-
-
-@lru_cache(maxsize=1)
-def get_settings() -> Settings:
-    """The settings of this process, read once."""
-    return Settings()
