@@ -13,6 +13,8 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
+from gtp import tol
+
 _SECTIONS = 64
 # Unions are subdivided to edges no longer than this, so face counts track surface area.
 _MAX_EDGE = 0.006
@@ -55,7 +57,9 @@ def _revolve(profile: list[tuple[float, float]], labels: list[int]) -> tuple[tri
     a, b = line[:-1], line[1:]
     ab = b - a
     t = np.clip(
-        np.einsum("fsd,sd->fs", rz[:, None, :] - a[None], ab) / np.maximum((ab**2).sum(1), 1e-18), 0, 1
+        np.einsum("fsd,sd->fs", rz[:, None, :] - a[None], ab) / np.maximum((ab**2).sum(1), tol.TINY_AREA),
+        0,
+        1,
     )
     nearest = a[None] + t[..., None] * ab[None]
     segment = np.argmin(np.linalg.norm(rz[:, None, :] - nearest, axis=2), axis=1)

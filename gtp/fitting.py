@@ -15,7 +15,7 @@ from gtp.superquadric import Superquadric
 # Parameter vector layout, in the solver's normalised units:
 # [e1, e2, a1, a2, a3, alpha, beta, gamma, tx, ty, tz]; rotation = base @ Rx(alpha) Ry(beta) Rz(gamma).
 _N_PARAMS = 11
-_TINY = 1e-12
+_TINY = tol.TINY
 # Threaded BLAS costs 4x on these small (n, 11) problems: fits run single-threaded.
 _BLAS = ThreadpoolController()
 
@@ -196,7 +196,7 @@ def _start(unit: np.ndarray, base: np.ndarray) -> tuple[np.ndarray, np.ndarray, 
     """(11,) initial parameters and their lower and upper bounds for unit points in frame base."""
     local = unit @ base
     half = 0.5 * (local.max(axis=0) - local.min(axis=0))
-    half = np.maximum(half, 1e-3 * max(half.max(), _TINY))
+    half = np.maximum(half, tol.MIN_HALF_EXTENT * max(half.max(), _TINY))
     x0 = np.concatenate(([1.0, 1.0], half, np.zeros(3), np.zeros(3)))
     lower = np.concatenate(([tol.EPS_MIN] * 2, half * (1 - tol.SCALE_FREEDOM), [-np.pi] * 3, [-np.inf] * 3))
     upper = np.concatenate(([tol.EPS_MAX] * 2, half * (1 + tol.SCALE_FREEDOM), [np.pi] * 3, [np.inf] * 3))
@@ -236,9 +236,9 @@ def _solve_scipy(unit: np.ndarray, base: np.ndarray, solver: str) -> _Solved:
             method="trf",
             x_scale="jac",
             max_nfev=200,
-            ftol=1e-8,
-            xtol=1e-8,
-            gtol=1e-8,
+            ftol=tol.SOLVER_TOL,
+            xtol=tol.SOLVER_TOL,
+            gtol=tol.SOLVER_TOL,
         )
         x, ok = result.x, bool(result.status > 0)
     else:
@@ -296,7 +296,7 @@ def _linearised(
     """
     grad = (jac_t @ r[:, :, None])[:, :, 0]
     hess = jac_t @ _transposed(jac_t)
-    scale = np.maximum(np.diagonal(hess, axis1=1, axis2=2), 1e-12)
+    scale = np.maximum(np.diagonal(hess, axis1=1, axis2=2), tol.TINY)
     # Parameters held at a bound by the gradient stay there this step (projected Newton).
     blocked = ((x <= lower + margin) & (grad > 0)) | ((x >= upper - margin) & (grad < 0))
     return grad, hess, scale, ~blocked
@@ -317,13 +317,13 @@ def _projected_levenberg_marquardt(
     out_x, out_cost, out_ok = np.empty_like(x0), np.empty(len(x0)), np.ones(len(x0), dtype=bool)
     rows = np.arange(len(x0))  # the running problems
     span = upper - lower
-    margin = 1e-9 * np.where(np.isfinite(span), span, 1.0)
+    margin = tol.BOUND_MARGIN * np.where(np.isfinite(span), span, 1.0)
     x = np.clip(x0, lower, upper)
     # The Jacobian comes with every evaluation: an accepted step needs it next, at no extra call.
     r, jac_t = objective.evaluate(x, rows)
     cost = np.einsum("bn,bn->b", r, r)
     grad, hess, scale, free = _linearised(x, r, jac_t, lower, upper, margin)
-    damping, iterations = np.full(len(x0), 1e-3), np.ones(len(x0), dtype=np.int64)
+    damping, iterations = np.full(len(x0), tol.LM_DAMPING_START), np.ones(len(x0), dtype=np.int64)
     while len(rows):
         steps = _damped_steps(hess, grad, scale, free, damping)
         candidate = np.clip(x + steps, lower, upper)
@@ -335,8 +335,10 @@ def _projected_levenberg_marquardt(
         x = np.where(better[:, None], candidate, x)
         r = np.where(better[:, None], r_new, r)
         cost = np.where(better, cost_new, cost)
-        damping = np.where(better, np.maximum(damping / 10.0, 1e-9), damping * 10.0)
-        converged = better & ((decrease <= 1e-6 * np.maximum(cost, 1e-30)) | (moved <= 1e-7))
+        damping = np.where(better, np.maximum(damping / 10.0, tol.LM_DAMPING_MIN), damping * 10.0)
+        converged = better & (
+            (decrease <= tol.LM_COST_DECREASE * np.maximum(cost, tol.TINY_COST)) | (moved <= tol.LM_STEP)
+        )
         stuck = ~better & (damping >= 1e7)  # no step improves: converged where it is
         spent = better & ~converged & (iterations >= max_iter)
         finished = converged | stuck | spent

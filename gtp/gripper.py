@@ -16,6 +16,8 @@ from typing import Any
 import numpy as np
 import trimesh
 
+from gtp import tol
+
 
 class GripperError(ValueError):
     """A gripper description a user sent is not usable; the message says what to change."""
@@ -107,7 +109,7 @@ class Gripper:
         Rows: finger at -x, finger at +x, palm. opening defaults to max_opening.
         """
         w = self.max_opening if opening is None else float(opening)
-        if not 0.0 <= w <= self.max_opening + 1e-12:
+        if not 0.0 <= w <= self.max_opening + tol.TINY:
             raise GripperError(f"opening {w} is outside 0 ... max_opening {self.max_opening}")
         z_lo, z_hi = self.finger_z
         lo, hi = np.asarray(self.palm_min), np.asarray(self.palm_max)
@@ -137,7 +139,7 @@ class Gripper:
         Inside the pads' y width and z span, and within the largest opening along x.
         """
         points = np.asanyarray(points, dtype=np.float64)
-        slack = 1e-9
+        slack = tol.GEOMETRY_SLACK
         return (
             (np.abs(points[:, 0]) <= self.max_opening / 2 + slack)
             & (np.abs(points[:, 1]) <= self.finger_width / 2 + slack)

@@ -11,6 +11,8 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 
+from gtp import tol
+
 SUPPORTED_FORMATS = ("stl", "obj", "ply", "off", "glb")
 
 # Magic numbers of compressed and archive payloads: refused outright, never unpacked, because a few
@@ -236,7 +238,7 @@ def _clean(vertices: np.ndarray, faces: np.ndarray) -> tuple[trimesh.Trimesh, np
     diagonal = float(np.linalg.norm(mesh.extents)) if len(mesh.vertices) else 0.0
     if diagonal == 0.0:
         raise MeshError("all vertices of the mesh are at one point; upload a mesh with volume")
-    keep = mesh.nondegenerate_faces(height=diagonal * 1e-10)  # (f,) bool
+    keep = mesh.nondegenerate_faces(height=diagonal * tol.DEGENERATE_HEIGHT)  # (f,) bool
     keep &= mesh.area_faces > DEGENERATE_AREA * diagonal**2
     if not keep.any():
         raise MeshError("every face of the mesh has zero area; upload a mesh with volume")

@@ -34,7 +34,7 @@ def poses_from_contacts(contacts: np.ndarray, centre_depth: float, rolls: np.nda
     contacts = np.asanyarray(contacts, dtype=np.float64)
     rolls = np.asanyarray(rolls, dtype=np.float64)
     axis = contacts[:, 1] - contacts[:, 0]
-    x = axis / np.maximum(np.linalg.norm(axis, axis=1, keepdims=True), 1e-300)  # (k, 3)
+    x = axis / np.maximum(np.linalg.norm(axis, axis=1, keepdims=True), tol.NONZERO)  # (k, 3)
     e1, e2 = perpendicular_basis(x)
     z = np.cos(rolls)[None, :, None] * e1[:, None] + np.sin(rolls)[None, :, None] * e2[:, None]  # (k, r, 3)
     x = np.broadcast_to(x[:, None], z.shape)

@@ -298,10 +298,11 @@ def _check_poses(poses: np.ndarray) -> None:
     rotation = poses[:, :3, :3]
     gram = np.einsum("kji,kjl->kil", rotation, rotation) - np.eye(3)
     bad = ~np.isfinite(poses).all(axis=(1, 2))
-    bad |= np.abs(np.nan_to_num(gram, nan=np.inf)).max(axis=(1, 2), initial=0.0) > 1e-6
+    bad |= np.abs(np.nan_to_num(gram, nan=np.inf)).max(axis=(1, 2), initial=0.0) > tol.POSE_ORTHONORMAL
     bad |= np.nan_to_num(np.linalg.det(rotation)) <= 0
     bad |= (
-        np.abs(np.nan_to_num(poses[:, 3] - [0.0, 0.0, 0.0, 1.0], nan=np.inf)).max(axis=1, initial=0.0) > 1e-9
+        np.abs(np.nan_to_num(poses[:, 3] - [0.0, 0.0, 0.0, 1.0], nan=np.inf)).max(axis=1, initial=0.0)
+        > tol.POSE_ROW
     )
     if bad.any():
         i = int(np.flatnonzero(bad)[0])

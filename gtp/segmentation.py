@@ -15,6 +15,7 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
+from gtp import tol
 from gtp.budget import check_budget
 from gtp.fitting import FitResult, fit_superquadrics
 from gtp.rays import sample_surface
@@ -275,7 +276,9 @@ def _profile_breaks(t: np.ndarray, radial: np.ndarray, count: int, bins: int = 2
     radius = np.bincount(which, weights=np.linalg.norm(radial, axis=1), minlength=bins) / np.maximum(
         counts, 1
     )
-    signal = np.column_stack((np.log(counts + 1.0), np.log(radius + 1e-3 * radius.max() + 1e-12)))
+    signal = np.column_stack(
+        (np.log(counts + 1.0), np.log(radius + tol.RADIUS_FLOOR * radius.max() + tol.TINY))
+    )
     jump = np.abs(np.diff(signal, axis=0)).max(axis=1)  # (bins - 1,) at the inner edges
     jump[: bins // 10] = 0.0
     jump[bins - 1 - bins // 10 :] = 0.0
@@ -344,7 +347,7 @@ def segment_mesh(
 def _box_superquadric(points: np.ndarray) -> Superquadric:
     """An ellipsoid over the points' bounding box: the stand-in for a part whose fit failed."""
     lo, hi = points.min(axis=0), points.max(axis=0)
-    return Superquadric(np.ones(2), np.maximum((hi - lo) / 2, 1e-9), np.eye(3), (hi + lo) / 2)
+    return Superquadric(np.ones(2), np.maximum((hi - lo) / 2, tol.GEOMETRY_SLACK), np.eye(3), (hi + lo) / 2)
 
 
 def score_segmentation(

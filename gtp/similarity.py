@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from gtp import tol
 from gtp.superquadric import Superquadric, inside_outside_local
 
 N_POINTS = 4096
@@ -143,7 +144,7 @@ def shape_distribution(points: np.ndarray) -> np.ndarray:
 def proportions(sq: Superquadric) -> np.ndarray:
     """(2,) float log ratios of the sorted scales, log(s2 / s1) and log(s3 / s2): rod, plate or blob."""
     s = np.sort(sq.scale)[::-1]
-    return np.log(np.maximum(s[1:], 1e-12) / np.maximum(s[:-1], 1e-12))
+    return np.log(np.maximum(s[1:], tol.TINY) / np.maximum(s[:-1], tol.TINY))
 
 
 def part_size(sq: Superquadric) -> float:

@@ -186,14 +186,14 @@ class Superquadric:
         rotation[:, 2] = np.cross(rotation[:, 0], rotation[:, 1])
         return Superquadric(self.shape, scale, rotation, self.translation)
 
-    def isclose(self, other: Superquadric, atol: float = 1e-6) -> bool:
+    def isclose(self, other: Superquadric, atol: float = tol.SAME_SOLID) -> bool:
         """True when both describe the same solid, up to axis relabelling and flips."""
         a, b = self.canonical(), other.canonical()
         return bool(
             np.allclose(a.shape, b.shape, atol=atol)
             and np.allclose(a.scale, b.scale, atol=atol)
             and np.allclose(a.translation, b.translation, atol=atol)
-            and np.allclose(a.rotation, b.rotation, atol=max(atol, 1e-6) * 10)
+            and np.allclose(a.rotation, b.rotation, atol=max(atol, tol.SAME_SOLID) * 10)
         )
 
     def __eq__(self, other: object) -> bool:

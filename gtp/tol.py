@@ -28,3 +28,33 @@ CLEARANCE_LEVELS = (0.002, 0.005, 0.010)
 # Jaws re-closed along a pose land on the planned contacts when within this (relative to the mesh's
 # bounding diagonal) of them.
 JAW_CONTACT = 1e-4
+
+# Fitting: the smallest half-extent of an initial box (relative to the largest), scipy's solver
+# tolerances, how far inside its bounds a start is moved, and the projected Levenberg-Marquardt's
+# damping (start, floor) and stopping tests (relative cost decrease, step length).
+MIN_HALF_EXTENT = 1e-3
+SOLVER_TOL = 1e-8
+BOUND_MARGIN = 1e-9
+LM_DAMPING_START = 1e-3
+LM_DAMPING_MIN = 1e-9
+LM_COST_DECREASE = 1e-6
+LM_STEP = 1e-7
+TINY_COST = 1e-30
+# Squared lengths below this are zero (segment projections in the catalog).
+TINY_AREA = 1e-18
+# Slack of exact geometric comparisons (a gripper's opening, a jaw inside its pad) and the smallest
+# half-extent of a box solid, in metres.
+GEOMETRY_SLACK = 1e-9
+# Faces lower than this fraction of the bounding diagonal are degenerate.
+DEGENERATE_HEIGHT = 1e-10
+# Norm floor where only an exactly zero vector is to be avoided.
+NONZERO = 1e-300
+# A 4x4 pose's rotation is orthonormal, and its last row (0, 0, 0, 1), within these.
+POSE_ORTHONORMAL = 1e-6
+POSE_ROW = 1e-9
+# Segmentation: radii are floored at this fraction of the largest before their log is taken.
+RADIUS_FLOOR = 1e-3
+# Two solids compare equal (Superquadric.isclose) within this.
+SAME_SOLID = 1e-6
+# A bisector of two contact normals shorter than this has no direction.
+NONZERO_LENGTH = 1e-9

@@ -324,7 +324,7 @@ def _landing_candidates(
         n2 = caster.face_normals[np.maximum(f2_i, 0)]
         bisector = n2 - n1
         length = np.linalg.norm(bisector, axis=1)
-        step_ok = found_i & (length > 1e-9)
+        step_ok = found_i & (length > tol.NONZERO_LENGTH)
         axis_i = np.where(step_ok[:, None], bisector / np.maximum(length, tol.TINY)[:, None], axis_i)
         found_i, c1_i, f1_i, c2_i, f2_i = _bracket(caster, centres, axis_i)
         found_i &= step_ok
