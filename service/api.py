@@ -5,8 +5,9 @@ from __future__ import annotations
 from fastapi import FastAPI
 
 from service.limits import UploadLimit
+from service.openapi import install_openapi
 from service.problems import add_problem_handlers
-from service.routes import compute, health, store
+from service.routes import compute, docs, health, store, view
 from service.settings import Settings
 from service.usecases import Service
 
@@ -20,10 +21,14 @@ def create_app(settings: Settings | None = None, service: Service | None = None)
         version="1.0",
         description="Store objects cut into superquadric parts with their grasps, and carry grasps over "
         "to new objects by part similarity. Units are metres, angles radians.",
+        docs_url=None,  # served offline by service.routes.docs
+        redoc_url=None,
     )
     app.state.service = service
     app.add_middleware(UploadLimit, max_bytes=service.settings.max_upload_bytes)
     add_problem_handlers(app)
-    for router in (health.router, store.router, compute.router):
+    for router in (health.router, store.router, compute.router, view.router):
         app.include_router(router)
+    docs.add_docs(app)
+    install_openapi(app)
     return app

@@ -489,3 +489,31 @@ def stored_sha256s(service: Service, candidates: Sequence[str]) -> set[str]:
     """The candidates already stored."""
     with service.db.read() as session:
         return {s for s in candidates if repositories.find_object_by_sha256(session, s) is not None}
+
+
+# ---- viewer
+def parts_for_view(service: Service, part_ids: Sequence[int]) -> dict[int, PartRow]:
+    """Stored parts by id with their grasps and sample points loaded (what the viewer draws)."""
+    with service.db.read() as session:
+        return repositories.get_parts_with_grasps(session, part_ids)
+
+
+def object_for_view(service: Service, object_id: int) -> tuple[ObjectRow, dict[int, PartRow]]:
+    """The object (404 when unknown) and its parts by id with grasps and sample points loaded."""
+    row = get_object(service, object_id)
+    return row, parts_for_view(service, [p.id for p in row.parts])
+
+
+def page_objects(
+    service: Service, *, limit: int, after_id: int | None, offset: int
+) -> tuple[list[ObjectRow], int]:
+    """Stored objects by id after `after_id` (keyset; else `offset`), and how many are stored in all."""
+    import sqlalchemy as sa
+
+    with service.db.read() as session:
+        total, _ = repositories.count_rows(session)
+        if after_id is None:
+            return repositories.list_objects(session, limit=limit, offset=offset), total
+        # A keyset form of repositories.list_objects; it belongs there once store/ is free to change.
+        query = sa.select(ObjectRow).where(ObjectRow.id > after_id).order_by(ObjectRow.id).limit(limit)
+        return list(session.scalars(query)), total

@@ -8,20 +8,19 @@ from fastapi import APIRouter, Form
 
 from service import usecases, views
 from service.deps import FormatField, MeshField, MuField, Svc, WidthField, load_upload
-from service.problems import PROBLEMS
-from service.schemas import PlanOut, SegmentOut, TransferOut
+from service.schemas import PlanOut, SegmentOut, TransferMethod, TransferOut, problem_responses
 
-router = APIRouter(tags=["compute"], responses=PROBLEMS)
+router = APIRouter(tags=["compute"], responses=problem_responses(413, 415, 422))
 
 
-@router.post("/segment", response_model=SegmentOut)
+@router.post("/segment", response_model=SegmentOut, summary="Cut a mesh into superquadric parts")
 def post_segment(svc: Svc, mesh: MeshField, file_format: FormatField = None) -> dict:
     """The mesh's superquadric parts and the part index of every face."""
     _, loaded = load_upload(svc, mesh, file_format)
     return views.segment_view(usecases.segment(svc, loaded.mesh), loaded.watertight)
 
 
-@router.post("/grasps", response_model=PlanOut)
+@router.post("/grasps", response_model=PlanOut, summary="Plan grasps on a whole mesh")
 def post_grasps(
     svc: Svc,
     mesh: MeshField,
@@ -36,7 +35,7 @@ def post_grasps(
     return views.plan_view(result, loaded.watertight)
 
 
-@router.post("/transfer", response_model=TransferOut)
+@router.post("/transfer", response_model=TransferOut, summary="Carry stored grasps over to a new mesh")
 def post_transfer(
     svc: Svc,
     mesh: MeshField,
@@ -46,7 +45,7 @@ def post_transfer(
     mu: MuField = 0.5,
     exclude_object_id: Annotated[list[int] | None, Form()] = None,
     method: Annotated[
-        str,
+        TransferMethod,
         Form(
             description="'gtp' (default): parts aligned by surface registration, jaws landed and "
             "re-optimised for antipodality; 'paper': the study's superquadric-frame transfer"

@@ -11,7 +11,7 @@ from service.schemas import HealthOut
 router = APIRouter(tags=["service"])
 
 
-@router.get("/health", response_model=HealthOut)
+@router.get("/health", response_model=HealthOut, summary="Liveness and what is stored")
 def health(svc: Svc) -> dict:
     """Liveness and what is stored."""
     return usecases.health(svc)

@@ -4,12 +4,18 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Depends, Form, Query, Response
+from fastapi import APIRouter, Depends, Form, Query, Request, Response
 
 from service import usecases, views
 from service.deps import FormatField, MeshField, MuField, Svc, WidthField, load_upload, require_key
-from service.problems import PROBLEMS
-from service.schemas import ObjectDetailOut, ObjectOut, PartDetailOut, PartOut, StoredObjectOut
+from service.schemas import (
+    ObjectDetailOut,
+    ObjectOut,
+    PartDetailOut,
+    PartOut,
+    StoredObjectOut,
+    problem_responses,
+)
 
 router = APIRouter(tags=["store"])
 
@@ -18,14 +24,29 @@ router = APIRouter(tags=["store"])
     "/parts",
     response_model=StoredObjectOut,
     status_code=201,
-    responses={200: {"description": "the same bytes were already stored"}, **PROBLEMS},
+    summary="Store an object: segment it, plan grasps per part",
+    responses={
+        200: {
+            "model": StoredObjectOut,
+            "description": "these bytes were already stored: the stored object, `stored_before: true`",
+        },
+        **problem_responses(401, 413, 415, 422),
+    },
     dependencies=[Depends(require_key)],
 )
 def post_parts(
     svc: Svc,
     response: Response,
     mesh: MeshField,
-    name: Annotated[str, Form(min_length=1, max_length=200)],
+    name: Annotated[
+        str,
+        Form(
+            min_length=1,
+            max_length=200,
+            description="required: the object's name; kept from the first upload when the same bytes "
+            "come again",
+        ),
+    ],
     category: Annotated[str | None, Form(max_length=100)] = None,
     grasps_per_part: Annotated[int, Form(ge=0, le=1024)] = 64,
     gripper_width: WidthField = 0.085,
@@ -45,27 +66,63 @@ def post_parts(
         mu=mu,
     )
     response.status_code = 201 if stored.created else 200
-    return views.stored_object_view(stored.row)
+    response.headers["Location"] = f"/objects/{stored.row.id}"
+    return {**views.stored_object_view(stored.row), "stored_before": not stored.created}
 
 
-@router.get("/objects", response_model=list[ObjectOut])
+@router.get(
+    "/objects",
+    response_model=list[ObjectOut],
+    summary="List stored objects",
+    responses={
+        200: {
+            "description": "a page of objects by id; the total is in X-Total-Count, the next page in Link",
+            "headers": {
+                "X-Total-Count": {"description": "objects stored in all", "schema": {"type": "integer"}},
+                "Link": {"description": '<...?after_id=N&limit=L>; rel="next" while more may follow'},
+            },
+        },
+        **problem_responses(422),
+    },
+)
 def get_objects(
     svc: Svc,
+    request: Request,
+    response: Response,
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
-    offset: Annotated[int, Query(ge=0)] = 0,
+    after_id: Annotated[
+        int | None, Query(ge=0, description="keyset paging: objects with a larger id (the Link header's)")
+    ] = None,
+    offset: Annotated[int, Query(ge=0, description="ignored when after_id is given")] = 0,
 ) -> list[dict]:
-    """Stored objects, oldest first."""
-    return [views.object_view(r) for r in usecases.list_objects(svc, limit=limit, offset=offset)]
+    """Stored objects, oldest first: a JSON array, with the total and the next page in headers."""
+    rows, total = usecases.page_objects(svc, limit=limit, after_id=after_id, offset=offset)
+    response.headers["X-Total-Count"] = str(total)
+    if len(rows) == limit:
+        following = request.url.include_query_params(after_id=rows[-1].id, limit=limit).remove_query_params(
+            "offset"
+        )
+        response.headers["Link"] = f'<{following}>; rel="next"'
+    return [views.object_view(r) for r in rows]
 
 
-@router.get("/objects/{object_id}", response_model=ObjectDetailOut, responses=PROBLEMS)
+@router.get(
+    "/objects/{object_id}",
+    response_model=ObjectDetailOut,
+    summary="One stored object with its parts",
+    responses=problem_responses(404, 422),
+)
 def get_object(svc: Svc, object_id: int) -> dict:
     """One stored object with its parts."""
     return views.object_detail_view(usecases.get_object(svc, object_id))
 
 
 @router.delete(
-    "/objects/{object_id}", status_code=204, responses=PROBLEMS, dependencies=[Depends(require_key)]
+    "/objects/{object_id}",
+    status_code=204,
+    summary="Delete a stored object with its parts and grasps",
+    responses=problem_responses(401, 404, 422),
+    dependencies=[Depends(require_key)],
 )
 def delete_object(svc: Svc, object_id: int) -> Response:
     """Remove the object with its parts and grasps."""
@@ -73,7 +130,9 @@ def delete_object(svc: Svc, object_id: int) -> Response:
     return Response(status_code=204)
 
 
-@router.get("/parts", response_model=list[PartOut])
+@router.get(
+    "/parts", response_model=list[PartOut], summary="List stored parts", responses=problem_responses(422)
+)
 def get_parts(
     svc: Svc,
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
@@ -85,7 +144,12 @@ def get_parts(
     return [views.part_view(r) for r in rows]
 
 
-@router.get("/parts/{part_id}", response_model=PartDetailOut, responses=PROBLEMS)
+@router.get(
+    "/parts/{part_id}",
+    response_model=PartDetailOut,
+    summary="One stored part with its grasps",
+    responses=problem_responses(404, 422),
+)
 def get_part(svc: Svc, part_id: int) -> dict:
     """One stored part with its grasps."""
     return views.part_detail_view(usecases.get_part(svc, part_id))

@@ -1,0 +1,65 @@
+"""The OpenAPI document as the service really answers: errors as application/problem+json, bearer auth.
+
+FastAPI files an error model under the route's own media type (application/json, or text/html for the
+viewer pages) and adds its list-shaped 422 to any route with parameters; neither is what comes back.
+`openapi_document` rewrites every 4xx answer to the one Problem schema under application/problem+json
+and marks the routes that need the write key with the bearer security scheme (Swagger's Authorize).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import FastAPI
+from fastapi.openapi.utils import get_openapi
+from fastapi.routing import APIRoute
+
+from service.deps import require_key
+
+PROBLEM_REF = {"$ref": "#/components/schemas/Problem"}
+BEARER = {"bearer": {"type": "http", "scheme": "bearer", "description": "the server's GTP_API_KEY"}}
+
+
+def _needs_key(route: APIRoute) -> bool:
+    return any(d.call is require_key for d in route.dependant.dependencies)
+
+
+def _problem_answers(operation: dict[str, Any]) -> None:
+    for code, answer in operation.get("responses", {}).items():
+        if code.isdigit() and 400 <= int(code) < 500:
+            answer["content"] = {"application/problem+json": {"schema": PROBLEM_REF}}
+
+
+def openapi_document(app: FastAPI) -> dict[str, Any]:
+    """The app's OpenAPI document, built once and kept on the app like FastAPI's own."""
+    if app.openapi_schema:
+        return app.openapi_schema
+    document = get_openapi(
+        title=app.title,
+        version=app.version,
+        description=app.description,
+        routes=app.routes,
+        tags=app.openapi_tags,
+    )
+    keyed = {
+        (route.path, method.lower())
+        for route in app.routes
+        if isinstance(route, APIRoute) and _needs_key(route)
+        for method in route.methods
+    }
+    for path, operations in document.get("paths", {}).items():
+        for method, operation in operations.items():
+            _problem_answers(operation)
+            if (path, method) in keyed:
+                operation["security"] = [{"bearer": []}]
+    components = document.setdefault("components", {})
+    components.setdefault("securitySchemes", {}).update(BEARER)
+    for unused in ("HTTPValidationError", "ValidationError"):
+        components.get("schemas", {}).pop(unused, None)
+    app.openapi_schema = document
+    return document
+
+
+def install_openapi(app: FastAPI) -> None:
+    """Serve `openapi_document` at the app's openapi_url."""
+    app.openapi = lambda: openapi_document(app)  # type: ignore[method-assign]
