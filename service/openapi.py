@@ -3,7 +3,8 @@
 FastAPI files an error model under the route's own media type (application/json, or text/html for the
 viewer pages) and adds its list-shaped 422 to any route with parameters; neither is what comes back.
 `openapi_document` rewrites every 4xx answer to the one Problem schema under application/problem+json
-and marks the routes that need the write key with the bearer security scheme (Swagger's Authorize).
+and declares the bearer security scheme (Swagger's Authorize button) that the writes name with
+`openapi_extra=WRITE_SECURITY`.
 """
 
 from __future__ import annotations
@@ -12,16 +13,10 @@ from typing import Any
 
 from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
-from fastapi.routing import APIRoute
-
-from service.deps import require_key
 
 PROBLEM_REF = {"$ref": "#/components/schemas/Problem"}
 BEARER = {"bearer": {"type": "http", "scheme": "bearer", "description": "the server's GTP_API_KEY"}}
-
-
-def _needs_key(route: APIRoute) -> bool:
-    return any(d.call is require_key for d in route.dependant.dependencies)
+WRITE_SECURITY: dict[str, Any] = {"security": [{"bearer": []}]}
 
 
 def _problem_answers(operation: dict[str, Any]) -> None:
@@ -41,17 +36,9 @@ def openapi_document(app: FastAPI) -> dict[str, Any]:
         routes=app.routes,
         tags=app.openapi_tags,
     )
-    keyed = {
-        (route.path, method.lower())
-        for route in app.routes
-        if isinstance(route, APIRoute) and _needs_key(route)
-        for method in route.methods
-    }
-    for path, operations in document.get("paths", {}).items():
-        for method, operation in operations.items():
+    for operations in document.get("paths", {}).values():
+        for operation in operations.values():
             _problem_answers(operation)
-            if (path, method) in keyed:
-                operation["security"] = [{"bearer": []}]
     components = document.setdefault("components", {})
     components.setdefault("securitySchemes", {}).update(BEARER)
     for unused in ("HTTPValidationError", "ValidationError"):

@@ -237,7 +237,7 @@ def transfer_figure(
                 mesh_vertices,
                 faces,
                 color=part_colour(index),
-                opacity=0.55,
+                opacity=0.3,
                 name=f"query part {index} ({part['n_faces']} faces)",
                 scene="scene",
             )

@@ -8,6 +8,7 @@ from fastapi import APIRouter, Depends, Form, Query, Request, Response
 
 from service import usecases, views
 from service.deps import FormatField, MeshField, MuField, Svc, WidthField, load_upload, require_key
+from service.openapi import WRITE_SECURITY
 from service.schemas import (
     ObjectDetailOut,
     ObjectOut,
@@ -33,6 +34,7 @@ router = APIRouter(tags=["store"])
         **problem_responses(401, 413, 415, 422),
     },
     dependencies=[Depends(require_key)],
+    openapi_extra=WRITE_SECURITY,
 )
 def post_parts(
     svc: Svc,
@@ -123,6 +125,7 @@ def get_object(svc: Svc, object_id: int) -> dict:
     summary="Delete a stored object with its parts and grasps",
     responses=problem_responses(401, 404, 422),
     dependencies=[Depends(require_key)],
+    openapi_extra=WRITE_SECURITY,
 )
 def delete_object(svc: Svc, object_id: int) -> Response:
     """Remove the object with its parts and grasps."""

@@ -84,7 +84,11 @@ def browser() -> Iterator[object]:
         raise RuntimeError("no chromium; install it with: apt-get install -y chromium")
     with tempfile.TemporaryDirectory() as profile, sync_playwright() as p:
         context = p.chromium.launch_persistent_context(
-            profile, executable_path=path, headless=True, args=CHROMIUM_ARGS, viewport={"width": 1280, "height": 800}
+            profile,
+            executable_path=path,
+            headless=True,
+            args=CHROMIUM_ARGS,
+            viewport={"width": 1280, "height": 800},
         )
         try:
             yield context
