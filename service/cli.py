@@ -1,8 +1,11 @@
-"""The `gtp` command line: serve, db upgrade, demo, ingest DIR, transfer FILE.
+"""The `gtp` command line: serve, db upgrade, demo, ingest DIR, transfer|segment|grasps FILE, eval.
 
 Each subcommand is a function that adds its parser to the group; `SUBCOMMANDS` lists them. Adding one
 (say `eval` from service/evaluation.py) is: import its `add_*_command(subparsers)` function and append it
 to `SUBCOMMANDS`. Its parser sets `func=handler(args) -> int` with `set_defaults`.
+
+A failure the user can fix (a missing file, a bad setting, a database that is not there or not migrated,
+a refused mesh, an unreachable server) is one line on stderr, `error: ...` with the fix, and exit code 2.
 """
 
 from __future__ import annotations
@@ -15,11 +18,33 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from pydantic import ValidationError
+
 from service.settings import Settings
 
 log = logging.getLogger("gtp.cli")
 
 Subparsers = Any  # argparse._SubParsersAction, private in typeshed
+
+
+class CliError(Exception):
+    """A failure the user can fix: printed as one line, exit code 2."""
+
+
+def _settings() -> Settings:
+    try:
+        return Settings()
+    except ValidationError as error:
+        raise CliError(_settings_problem(error)) from None
+
+
+def _settings_problem(error: ValidationError) -> str:
+    import os
+
+    first = error.errors()[0]
+    name = "GTP_" + "_".join(str(x) for x in first.get("loc", ())).upper()
+    value = os.environ.get(name, first.get("input"))
+    return f"the setting {name}={value!r} is not valid: {first.get('msg', 'invalid')}; fix or unset it"
 
 
 def _service(settings: Settings):  # -> service.usecases.Service
@@ -34,13 +59,78 @@ def _migrate(settings: Settings) -> None:
     upgrade(settings.database_url)
 
 
+def _sqlite_file(url: str) -> Path | None:
+    """The file of a SQLite URL (None for Postgres or an in-memory SQLite)."""
+    from sqlalchemy.engine import make_url
+
+    parsed = make_url(url)
+    if parsed.get_backend_name() != "sqlite" or parsed.database in (None, "", ":memory:"):
+        return None
+    return Path(parsed.database).resolve()
+
+
+def _pending_migrations(url: str) -> bool:
+    """True when the database at the URL lacks tables or migrations of this version of gtp."""
+    import sqlalchemy as sa
+    from alembic.runtime.migration import MigrationContext
+    from alembic.script import ScriptDirectory
+
+    from service.store.migrate import alembic_config
+
+    heads = set(ScriptDirectory.from_config(alembic_config(url)).get_heads())
+    engine = sa.create_engine(url)
+    try:
+        with engine.connect() as connection:
+            current = set(MigrationContext.configure(connection).get_current_heads())
+    except sa.exc.OperationalError as error:
+        raise CliError(
+            f"cannot open the database at {_redacted(url)} (GTP_DATABASE_URL): {error.orig}; "
+            "check the URL and that the server is running"
+        ) from None
+    finally:
+        engine.dispose()
+    return current != heads
+
+
+def _ready_database(settings: Settings, *, create: bool) -> None:
+    """Make sure the database exists and is migrated: create and migrate it when `create` (commands that
+    store), else say how to get one. Never leaves an empty SQLite file behind."""
+    url = settings.database_url
+    path = _sqlite_file(url)
+    if path is not None and not path.exists():
+        if not create:
+            raise CliError(
+                f"there is no database at {path} (GTP_DATABASE_URL={url}, relative to this folder); run "
+                "this in the folder that holds gtp.db, set GTP_DATABASE_URL, pass --url to ask a running "
+                "server, or make one here with `gtp demo`"
+            )
+        _migrate(settings)
+        print(f"created and migrated a new database at {path}", file=sys.stderr)
+        return
+    if _pending_migrations(url):
+        if not create:
+            raise CliError(
+                f"the database at {_redacted(url)} is not migrated to this version of gtp; "
+                "run `gtp db upgrade` first"
+            )
+        _migrate(settings)
+        print(f"applied pending migrations to {_redacted(url)}", file=sys.stderr)
+
+
+def _mesh_file(name: str) -> Path:
+    path = Path(name)
+    if not path.is_file():
+        raise CliError(f"there is no file {path}; give the path of a .stl .obj .ply .off or .glb mesh")
+    return path
+
+
 # ---- serve --------------------------------------------------------------------------------------
 def _serve(args: argparse.Namespace) -> int:
     import uvicorn
 
     from service.api import create_app
 
-    settings = Settings()
+    settings = _settings()
     if not settings.api_key:
         banner = "!" * 78
         print(
@@ -55,22 +145,26 @@ def _serve(args: argparse.Namespace) -> int:
     if settings.auto_migrate and not args.no_migrate:
         _migrate(settings)
     app = create_app(settings)
-    print(f"gtp serving at http://{args.host}:{args.port} (API docs at /docs)", file=sys.stderr, flush=True)
+    print(
+        f"gtp serving at http://{args.host}:{args.port} (API docs at /docs, viewer at /view)",
+        file=sys.stderr,
+        flush=True,
+    )
     uvicorn.run(app, host=args.host, port=args.port, log_level=settings.log_level.lower())
     return 0
 
 
 def add_serve_command(subparsers: Subparsers) -> None:
     parser = subparsers.add_parser("serve", help="run the HTTP server (migrates the database first)")
-    parser.add_argument("--host", default="127.0.0.1", help="interface to listen on (default 127.0.0.1)")
-    parser.add_argument("--port", type=int, default=8000, help="port to listen on (default 8000)")
+    parser.add_argument("--host", default="127.0.0.1", help="interface to listen on")
+    parser.add_argument("--port", type=int, default=8000, help="port to listen on")
     parser.add_argument("--no-migrate", action="store_true", help="do not apply pending migrations first")
     parser.set_defaults(func=_serve)
 
 
 # ---- db -----------------------------------------------------------------------------------------
 def _db_upgrade(_args: argparse.Namespace) -> int:
-    settings = Settings()
+    settings = _settings()
     _migrate(settings)
     print(f"database at {_redacted(settings.database_url)} is up to date", file=sys.stderr)
     return 0
@@ -87,7 +181,8 @@ def add_db_command(subparsers: Subparsers) -> None:
 def _demo(_args: argparse.Namespace) -> int:
     from service.usecases import load_demo
 
-    settings = Settings()
+    settings = _settings()
+    _ready_database(settings, create=True)
     service = _service(settings)
     try:
         stored = load_demo(service)
@@ -101,7 +196,7 @@ def _demo(_args: argparse.Namespace) -> int:
 
 def add_demo_command(subparsers: Subparsers) -> None:
     parser = subparsers.add_parser(
-        "demo", help="store the demo catalog (seven objects); re-running stores nothing"
+        "demo", help="store the demo catalog (seven objects; migrates first); re-running stores nothing"
     )
     parser.set_defaults(func=_demo)
 
@@ -116,19 +211,19 @@ def _ingest(args: argparse.Namespace) -> int:
 
     folder = Path(args.directory)
     if not folder.is_dir():
-        print(f"error: {folder} is not a folder", file=sys.stderr)
-        return 2
+        raise CliError(f"{folder} is not a folder; give a folder of .stl .obj .ply .off .glb files")
     pattern = "**/*" if args.recursive else "*"
     files = sorted(
         p for p in folder.glob(pattern) if p.is_file() and p.suffix.lower()[1:] in SUPPORTED_FORMATS
     )
-    settings = Settings()
+    settings = _settings()
+    _ready_database(settings, create=True)
     service = _service(settings)
     stored = skipped = failed = 0
     try:
         digests = {path: sha256_of(path.read_bytes()) for path in files}
         known = stored_sha256s(service, list(digests.values()))
-        for path in tqdm(files, desc="ingest", unit="mesh"):
+        for path in tqdm(files, desc="ingest", unit="mesh", disable=args.no_progress):
             if digests[path] in known:
                 skipped += 1
                 continue
@@ -160,44 +255,77 @@ def _ingest(args: argparse.Namespace) -> int:
 
 def add_ingest_command(subparsers: Subparsers) -> None:
     parser = subparsers.add_parser(
-        "ingest", help="store every mesh in a folder, skipping those already stored"
+        "ingest", help="store every mesh in a folder, skipping those already stored (migrates first)"
     )
     parser.add_argument("directory", help="folder of .stl .obj .ply .off .glb files")
     parser.add_argument("--category", default=None, help="category given to every object")
     parser.add_argument("--recursive", action="store_true", help="also read sub-folders")
-    parser.add_argument("--grasps-per-part", type=int, default=None, help="default: GTP_GRASPS_PER_PART")
+    parser.add_argument(
+        "--grasps-per-part",
+        type=int,
+        default=None,
+        help="grasps stored per part (unset: GTP_GRASPS_PER_PART)",
+    )
     parser.add_argument("--gripper-width", type=float, default=0.085, help="largest jaw opening, metres")
     parser.add_argument("--mu", type=float, default=0.5, help="friction coefficient")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar (for logs and CI)")
     parser.set_defaults(func=_ingest)
 
 
-# ---- transfer -----------------------------------------------------------------------------------
+# ---- transfer, segment, grasps: on the local database or, with --url, on a running server ----------
+def _print_json(body: dict[str, Any], compact: bool) -> None:
+    print(json.dumps(body, indent=None if compact else 2))
+
+
+def _remote(args: argparse.Namespace, call: str, **fields: Any) -> dict[str, Any]:
+    from gtp.client import Client, GtpError
+
+    path = _mesh_file(args.file)
+    with Client(args.url) as client:
+        try:
+            result = getattr(client, call)(path, **fields)
+        except GtpError as error:
+            raise CliError(f"the server at {args.url} refused: {error.detail}") from None
+    return result.raw
+
+
+def _local_mesh(service: Any, args: argparse.Namespace) -> Any:  # -> gtp.meshio.LoadedMesh
+    from service.usecases import mesh_format, read_mesh
+
+    path = _mesh_file(args.file)
+    return read_mesh(service, path.read_bytes(), mesh_format(path.name, args.format))
+
+
 def _transfer(args: argparse.Namespace) -> int:
-    from service.errors import ServiceError
-    from service.usecases import mesh_format, read_mesh, transfer_mesh
+    fields = dict(
+        top_k=args.top_k,
+        max_grasps=args.max_grasps,
+        gripper_width=args.gripper_width,
+        mu=args.mu,
+        method=args.method,
+    )
+    if args.url:
+        body = _remote(args, "transfer", exclude_object_ids=args.exclude_object_id, **fields)
+        _print_json(body, args.compact)
+        stats = body["stats"]
+        print(
+            f"{len(body['grasps'])} grasps; transferred {stats['valid']} of {stats['attempted']}",
+            file=sys.stderr,
+        )
+        return 0
+    from service.usecases import transfer_mesh
     from service.views import transfer_view
 
-    settings = Settings()
+    _mesh_file(args.file)
+    settings = _settings()
+    _ready_database(settings, create=False)
     service = _service(settings)
-    path = Path(args.file)
     try:
-        loaded = read_mesh(service, path.read_bytes(), mesh_format(path.name, args.format))
-        outcome = transfer_mesh(
-            service,
-            loaded.mesh,
-            top_k=args.top_k,
-            max_grasps=args.max_grasps,
-            gripper_width=args.gripper_width,
-            mu=args.mu,
-            exclude_object_ids=args.exclude_object_id,
-            method=args.method,
-        )
-    except ServiceError as error:
-        print(f"error: {error.detail}", file=sys.stderr)
-        return 2
+        loaded = _local_mesh(service, args)
+        outcome = transfer_mesh(service, loaded.mesh, exclude_object_ids=args.exclude_object_id, **fields)
     finally:
         service.close()
-    print(json.dumps(transfer_view(outcome, loaded.watertight), indent=None if args.compact else 2))
+    _print_json(transfer_view(outcome, loaded.watertight), args.compact)
     print(
         f"{len(outcome.segmentation.parts)} parts, {len(outcome.grasps)} grasps; "  # type: ignore[attr-defined]
         f"transferred {outcome.valid} valid of {outcome.attempted} attempted "
@@ -207,16 +335,69 @@ def _transfer(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_transfer_command(subparsers: Subparsers) -> None:
-    parser = subparsers.add_parser(
-        "transfer", help="transfer stored grasps onto a mesh file and print the JSON"
-    )
+def _segment(args: argparse.Namespace) -> int:
+    if args.url:
+        _print_json(_remote(args, "segment"), args.compact)
+        return 0
+    from service.usecases import segment
+    from service.views import segment_view
+
+    _mesh_file(args.file)
+    service = _service(_settings())  # segmenting reads no database
+    try:
+        loaded = _local_mesh(service, args)
+        body = segment_view(segment(service, loaded.mesh), loaded.watertight)
+    finally:
+        service.close()
+    _print_json(body, args.compact)
+    return 0
+
+
+def _grasps(args: argparse.Namespace) -> int:
+    fields = dict(n=args.n, gripper_width=args.gripper_width, mu=args.mu)
+    if args.url:
+        _print_json(_remote(args, "grasps", **fields), args.compact)
+        return 0
+    from service.usecases import plan
+    from service.views import plan_view
+
+    _mesh_file(args.file)
+    service = _service(_settings())  # planning reads no database
+    try:
+        loaded = _local_mesh(service, args)
+        result = plan(service, loaded.mesh, args.n, gripper_width=args.gripper_width, mu=args.mu)
+    finally:
+        service.close()
+    _print_json(plan_view(result, loaded.watertight), args.compact)
+    return 0
+
+
+def _mesh_command(subparsers: Subparsers, name: str, help_: str, func: Callable) -> argparse.ArgumentParser:
+    parser = subparsers.add_parser(name, help=help_)
     parser.add_argument("file", help="mesh file (.stl .obj .ply .off .glb)")
+    parser.add_argument(
+        "--url",
+        default=None,
+        help="a running gtp server (e.g. http://127.0.0.1:8000) to ask instead of the local database",
+    )
     parser.add_argument("--format", default=None, help="mesh format when the extension does not say")
-    parser.add_argument("--top-k", type=int, default=3, help="stored parts matched per query part")
-    parser.add_argument("--max-grasps", type=int, default=100, help="grasps returned at most")
+    parser.add_argument("--compact", action="store_true", help="print the JSON on one line")
+    parser.set_defaults(func=func)
+    return parser
+
+
+def _gripper_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--gripper-width", type=float, default=0.085, help="largest jaw opening, metres")
     parser.add_argument("--mu", type=float, default=0.5, help="friction coefficient")
+
+
+def add_transfer_command(subparsers: Subparsers) -> None:
+    parser = _mesh_command(
+        subparsers, "transfer", "transfer stored grasps onto a mesh file and print the JSON", _transfer
+    )
+    parser.add_argument("--top-k", type=int, default=3, help="stored parts matched per query part")
+    parser.add_argument("--max-grasps", type=int, default=100, help="grasps returned at most")
+    _gripper_arguments(parser)
     parser.add_argument(
         "--exclude-object-id",
         type=int,
@@ -225,13 +406,22 @@ def add_transfer_command(subparsers: Subparsers) -> None:
         help="leave this stored object out (repeatable)",
     )
     parser.add_argument(
-        "--method",
-        default="gtp",
-        choices=["gtp", "paper"],
-        help="transfer method (default: gtp; paper: the study's)",
+        "--method", default="gtp", choices=["gtp", "paper"], help="transfer method (paper: the study's)"
     )
-    parser.add_argument("--compact", action="store_true", help="print the JSON on one line")
-    parser.set_defaults(func=_transfer)
+
+
+def add_segment_command(subparsers: Subparsers) -> None:
+    _mesh_command(
+        subparsers, "segment", "cut a mesh file into superquadric parts and print the JSON", _segment
+    )
+
+
+def add_grasps_command(subparsers: Subparsers) -> None:
+    parser = _mesh_command(
+        subparsers, "grasps", "plan grasps on a whole mesh file and print the JSON", _grasps
+    )
+    parser.add_argument("--n", type=int, default=64, help="grasps to plan")
+    _gripper_arguments(parser)
 
 
 from service.evaluation import add_eval_command  # noqa: E402 (listed with the others below)
@@ -242,8 +432,19 @@ SUBCOMMANDS: list[Callable[[Subparsers], None]] = [
     add_demo_command,
     add_ingest_command,
     add_transfer_command,
+    add_segment_command,
+    add_grasps_command,
     add_eval_command,
 ]
+
+
+def _show_defaults(parser: argparse.ArgumentParser) -> None:
+    """Every parser and sub-parser lists each option's default in its --help."""
+    parser.formatter_class = argparse.ArgumentDefaultsHelpFormatter
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in action.choices.values():
+                _show_defaults(sub)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -255,6 +456,7 @@ def build_parser() -> argparse.ArgumentParser:
     subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for add in SUBCOMMANDS:
         add(subparsers)
+    _show_defaults(parser)
     return parser
 
 
@@ -264,11 +466,36 @@ def _redacted(url: str) -> str:
     return make_url(url).render_as_string(hide_password=True)
 
 
+def _run(args: argparse.Namespace) -> int:
+    """The subcommand, with every failure the user can fix turned into a CliError."""
+    from sqlalchemy.exc import OperationalError, ProgrammingError
+
+    from service.errors import ServiceError
+
+    try:
+        return int(args.func(args) or 0)
+    except ServiceError as error:
+        raise CliError(error.detail) from None
+    except ValidationError as error:
+        if error.title != "Settings":
+            raise
+        raise CliError(_settings_problem(error)) from None
+    except (OperationalError, ProgrammingError) as error:
+        raise CliError(
+            f"the database refused: {str(error.orig).strip()}; run `gtp db upgrade` (GTP_DATABASE_URL) "
+            "and check that the database is reachable"
+        ) from None
+
+
 def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     logging.getLogger("alembic.runtime.plugins").setLevel(logging.WARNING)
     args = build_parser().parse_args(argv)
-    return int(args.func(args) or 0)
+    try:
+        return _run(args)
+    except CliError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":
