@@ -1,6 +1,6 @@
 # Two commands on a fresh clone (Python 3.11 or newer on the PATH):
-#   make serve   set up .venv, migrate the SQLite database, load the demo catalog, serve on :8000
-#   make test    set up .venv and run the whole test suite
+#   make serve   set up .venv with the runtime only, migrate the SQLite database, load the demo catalog, serve on :8000
+#   make test    set up .venv with the dev tools too (pytest, ruff, mypy, playwright) and run the whole suite
 # Settings come from GTP_* environment variables (README.md); `make test` honours GTP_TEST_DATABASE_URL.
 
 PYTHON ?= $(shell command -v python3.11 || command -v python3)
@@ -9,29 +9,41 @@ BIN := $(VENV)/bin
 HOST ?= 127.0.0.1
 PORT ?= 8000
 
-.PHONY: setup serve test lint clean
+.PHONY: setup dev serve test lint screenshots clean
 
-$(BIN)/gtp: pyproject.toml
+$(BIN)/python:
 	@$(PYTHON) -c 'import sys; assert sys.version_info >= (3, 11), "gtp needs Python 3.11 or newer; run make PYTHON=/path/to/python3.11"'
-	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	$(PYTHON) -m venv $(VENV)
+
+# The runtime: what `gtp serve` needs, no dev tools.
+$(BIN)/gtp: pyproject.toml | $(BIN)/python
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e .
+	touch $@
+
+# The dev tools on top (re-made whenever pyproject.toml changes).
+$(VENV)/.dev: pyproject.toml $(BIN)/gtp
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e '.[dev]'
 	touch $@
 
 setup: $(BIN)/gtp
 
+dev: $(VENV)/.dev
+
 serve: setup
-	$(BIN)/gtp db upgrade
 	$(BIN)/gtp demo
 	$(BIN)/gtp serve --host $(HOST) --port $(PORT)
 
-test: setup
+test: dev
 	$(BIN)/python -m pytest
 
-lint: setup
+lint: dev
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	$(BIN)/mypy gtp/
+
+# Retake docs/screenshots/*.png in headless Chromium (apt-get install -y chromium).
+screenshots: dev
+	GTP_UPDATE_SCREENSHOTS=1 $(BIN)/python -m pytest tests/service/test_viewer_browser.py
 
 clean:
 	rm -rf $(VENV) gtp.db gtp.db-wal gtp.db-shm

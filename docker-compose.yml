@@ -1,5 +1,5 @@
 # gtp on Postgres:  docker compose up --build   -> http://127.0.0.1:8000/docs
-# Load the demo catalog once:  docker compose run --rm gtp gtp demo
+# Load the demo catalog once:  docker compose run --rm gtp gtp demo   (it migrates the database first)
 services:
   db:
     image: postgres:16
