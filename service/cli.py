@@ -309,7 +309,8 @@ def _transfer(args: argparse.Namespace) -> int:
         _print_json(body, args.compact)
         stats = body["stats"]
         print(
-            f"{len(body['grasps'])} grasps; transferred {stats['valid']} of {stats['attempted']}",
+            f"{len(body['grasps'])} grasps; "
+            f"transferred {stats['valid']} valid of {stats['attempted']} attempted",
             file=sys.stderr,
         )
         return 0
@@ -468,7 +469,7 @@ def _redacted(url: str) -> str:
 
 def _run(args: argparse.Namespace) -> int:
     """The subcommand, with every failure the user can fix turned into a CliError."""
-    from sqlalchemy.exc import OperationalError, ProgrammingError
+    from sqlalchemy.exc import ArgumentError, OperationalError, ProgrammingError
 
     from service.errors import ServiceError
 
@@ -480,6 +481,11 @@ def _run(args: argparse.Namespace) -> int:
         if error.title != "Settings":
             raise
         raise CliError(_settings_problem(error)) from None
+    except ArgumentError:
+        raise CliError(
+            "GTP_DATABASE_URL is not a database URL; use sqlite:///path/to/gtp.db or "
+            "postgresql+psycopg://user:password@host:5432/db, or unset it for ./gtp.db"
+        ) from None
     except (OperationalError, ProgrammingError) as error:
         raise CliError(
             f"the database refused: {str(error.orig).strip()}; run `gtp db upgrade` (GTP_DATABASE_URL) "
@@ -490,6 +496,7 @@ def _run(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     logging.getLogger("alembic.runtime.plugins").setLevel(logging.WARNING)
+    logging.getLogger("httpx").setLevel(logging.WARNING)
     args = build_parser().parse_args(argv)
     try:
         return _run(args)

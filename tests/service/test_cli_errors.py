@@ -98,6 +98,13 @@ def test_demo_migrates_an_unmigrated_database_first(monkeypatch, tmp_path, capsy
     db.dispose()
 
 
+def test_a_database_url_that_is_no_url_is_one_line(monkeypatch, tmp_path, capsys) -> None:
+    monkeypatch.setenv("GTP_DATABASE_URL", "")
+    (tmp_path / "query.stl").write_bytes(sm.export(sm.capsule(), "stl"))
+    assert main(["transfer", str(tmp_path / "query.stl")]) == 2
+    assert "GTP_DATABASE_URL" in _one_error_line(capsys.readouterr().err)
+
+
 def test_a_bad_setting_is_one_line_naming_the_variable(env, monkeypatch, tmp_path, capsys) -> None:
     monkeypatch.setenv("GTP_MAX_FACES", "abc")
     (tmp_path / "query.stl").write_bytes(sm.export(sm.capsule(), "stl"))
