@@ -72,9 +72,10 @@ class TransferGrasp(Grasp):
     """A grasp of POST /transfer: the query part it holds and, when transferred, its source."""
 
     query_part: int
-    origin: str  # "transferred" or "planned"
+    origin: str  # "transferred", "adapted" or "planned"
     source_part_id: int | None
     source_grasp_id: int | None
+    fidelity: dict[str, float] | None = None  # turn_deg, shift_m from the source; None when planned
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -137,6 +138,9 @@ class Match:
     object_id: int
     object_name: str
     distance: float
+    size_ratio: float | None = None
+    fit_share: float | None = None
+    note: str | None = None
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -203,6 +207,9 @@ def _match(data: dict[str, Any]) -> Match:
         object_id=data["object_id"],
         object_name=data["object_name"],
         distance=float(data["distance"]),
+        size_ratio=data.get("size_ratio"),
+        fit_share=data.get("fit_share"),
+        note=data.get("note"),
     )
 
 
@@ -223,12 +230,18 @@ def _transfer(data: dict[str, Any]) -> Transfer:
             origin=g["origin"],
             source_part_id=g.get("source_part_id"),
             source_grasp_id=g.get("source_grasp_id"),
+            fidelity=g.get("fidelity"),
         )
         for g in data["grasps"]
     )
     return Transfer(
         parts=parts, grasps=grasps, stats=_stats(data["stats"]), watertight=data["watertight"], raw=data
     )
+
+
+def _without_none(form: dict[str, Any]) -> dict[str, Any]:
+    """The form fields that are set: None means the server's default."""
+    return {k: v for k, v in form.items() if v is not None}
 
 
 # ---- the client ---------------------------------------------------------------------------------
@@ -361,13 +374,15 @@ class Client:
         mesh: MeshInput,
         *,
         n: int = 64,
-        gripper_width: float = 0.085,
+        gripper: str | None = None,
+        gripper_width: float | None = None,
         mu: float = 0.5,
         filename: str | None = None,
         **fields: Any,
     ) -> Plan:
-        """POST /grasps: grasps planned directly on the whole mesh, best first."""
-        form = {"n": n, "gripper_width": gripper_width, "mu": mu, **fields}
+        """POST /grasps: grasps planned directly on the whole mesh for the gripper (a preset name or its
+        JSON object; None: the server's default), best first. gripper_width overrides its opening."""
+        form = _without_none({"n": n, "gripper": gripper, "gripper_width": gripper_width, "mu": mu, **fields})
         data = self._call("POST", "/grasps", files=self._mesh(mesh, filename), data=form).json()
         grasps = tuple(Grasp(**_grasp_fields(g)) for g in data["grasps"])
         return Plan(grasps=grasps, stats=_stats(data["stats"]), watertight=data["watertight"], raw=data)
@@ -378,22 +393,27 @@ class Client:
         *,
         top_k: int = 3,
         max_grasps: int = 100,
-        gripper_width: float = 0.085,
+        gripper: str | None = None,
+        gripper_width: float | None = None,
         mu: float = 0.5,
         exclude_object_ids: Sequence[int] = (),
         method: str = "gtp",
         filename: str | None = None,
         **fields: Any,
     ) -> Transfer:
-        """POST /transfer: grasps carried over from the most similar stored parts."""
-        form: dict[str, Any] = {
-            "top_k": top_k,
-            "max_grasps": max_grasps,
-            "gripper_width": gripper_width,
-            "mu": mu,
-            "method": method,
-            **fields,
-        }
+        """POST /transfer: grasps carried over from the most similar stored parts, posed for the gripper
+        (a preset name or its JSON object; None: the server's default)."""
+        form: dict[str, Any] = _without_none(
+            {
+                "top_k": top_k,
+                "max_grasps": max_grasps,
+                "gripper": gripper,
+                "gripper_width": gripper_width,
+                "mu": mu,
+                "method": method,
+                **fields,
+            }
+        )
         if exclude_object_ids:
             form["exclude_object_id"] = [int(i) for i in exclude_object_ids]
         return _transfer(self._call("POST", "/transfer", files=self._mesh(mesh, filename), data=form).json())

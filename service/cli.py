@@ -124,6 +124,10 @@ def _mesh_file(name: str) -> Path:
     return path
 
 
+_GRIPPER_HELP = "gripper preset (franka, robotiq-2f85; default robotiq-2f85) or a JSON object"
+_WIDTH_HELP = "largest jaw opening, metres; overrides the gripper's"
+
+
 # ---- serve --------------------------------------------------------------------------------------
 def _serve(args: argparse.Namespace) -> int:
     import uvicorn
@@ -178,14 +182,14 @@ def add_db_command(subparsers: Subparsers) -> None:
 
 
 # ---- demo ---------------------------------------------------------------------------------------
-def _demo(_args: argparse.Namespace) -> int:
+def _demo(args: argparse.Namespace) -> int:
     from service.usecases import load_demo
 
     settings = _settings()
     _ready_database(settings, create=True)
     service = _service(settings)
     try:
-        stored = load_demo(service)
+        stored = load_demo(service, args.gripper)
     finally:
         service.close()
     for item in stored:
@@ -198,6 +202,7 @@ def add_demo_command(subparsers: Subparsers) -> None:
     parser = subparsers.add_parser(
         "demo", help="store the demo catalog (seven objects; migrates first); re-running stores nothing"
     )
+    parser.add_argument("--gripper", default=None, help=_GRIPPER_HELP)
     parser.set_defaults(func=_demo)
 
 
@@ -239,6 +244,7 @@ def _ingest(args: argparse.Namespace) -> int:
                     grasps_per_part=args.grasps_per_part or settings.grasps_per_part,
                     gripper_width=args.gripper_width,
                     mu=args.mu,
+                    gripper=args.gripper,
                 )
             except ServiceError as error:
                 failed += 1
@@ -266,7 +272,8 @@ def add_ingest_command(subparsers: Subparsers) -> None:
         default=None,
         help="grasps stored per part (unset: GTP_GRASPS_PER_PART)",
     )
-    parser.add_argument("--gripper-width", type=float, default=0.085, help="largest jaw opening, metres")
+    parser.add_argument("--gripper", default=None, help=_GRIPPER_HELP)
+    parser.add_argument("--gripper-width", type=float, default=None, help=_WIDTH_HELP)
     parser.add_argument("--mu", type=float, default=0.5, help="friction coefficient")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar (for logs and CI)")
     parser.set_defaults(func=_ingest)
@@ -297,7 +304,7 @@ def _local_mesh(service: Any, args: argparse.Namespace) -> Any:  # -> gtp.meshio
 
 
 def _transfer(args: argparse.Namespace) -> int:
-    fields = dict(
+    fields: dict[str, Any] = dict(
         top_k=args.top_k,
         max_grasps=args.max_grasps,
         gripper_width=args.gripper_width,
@@ -305,6 +312,8 @@ def _transfer(args: argparse.Namespace) -> int:
         method=args.method,
     )
     if args.url:
+        if args.gripper is not None:
+            fields["gripper"] = args.gripper
         body = _remote(args, "transfer", exclude_object_ids=args.exclude_object_id, **fields)
         _print_json(body, args.compact)
         stats = body["stats"]
@@ -314,7 +323,7 @@ def _transfer(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 0
-    from service.usecases import transfer_mesh
+    from service.transfer import transfer_mesh
     from service.views import transfer_view
 
     _mesh_file(args.file)
@@ -323,7 +332,17 @@ def _transfer(args: argparse.Namespace) -> int:
     service = _service(settings)
     try:
         loaded = _local_mesh(service, args)
-        outcome = transfer_mesh(service, loaded.mesh, exclude_object_ids=args.exclude_object_id, **fields)
+        outcome = transfer_mesh(
+            service,
+            loaded.mesh,
+            top_k=args.top_k,
+            max_grasps=args.max_grasps,
+            gripper=args.gripper,
+            gripper_width=args.gripper_width,
+            mu=args.mu,
+            exclude_object_ids=args.exclude_object_id,
+            method=args.method,
+        )
     finally:
         service.close()
     _print_json(transfer_view(outcome, loaded.watertight), args.compact)
@@ -355,18 +374,22 @@ def _segment(args: argparse.Namespace) -> int:
 
 
 def _grasps(args: argparse.Namespace) -> int:
-    fields = dict(n=args.n, gripper_width=args.gripper_width, mu=args.mu)
     if args.url:
+        fields: dict[str, Any] = dict(n=args.n, gripper_width=args.gripper_width, mu=args.mu)
+        if args.gripper is not None:
+            fields["gripper"] = args.gripper
         _print_json(_remote(args, "grasps", **fields), args.compact)
         return 0
+    from service.grippers import resolve_gripper
     from service.usecases import plan
     from service.views import plan_view
 
     _mesh_file(args.file)
+    hand = resolve_gripper(args.gripper, args.gripper_width)
     service = _service(_settings())  # planning reads no database
     try:
         loaded = _local_mesh(service, args)
-        result = plan(service, loaded.mesh, args.n, gripper_width=args.gripper_width, mu=args.mu)
+        result = plan(service, loaded.mesh, args.n, gripper=hand, mu=args.mu)
     finally:
         service.close()
     _print_json(plan_view(result, loaded.watertight), args.compact)
@@ -388,7 +411,8 @@ def _mesh_command(subparsers: Subparsers, name: str, help_: str, func: Callable)
 
 
 def _gripper_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--gripper-width", type=float, default=0.085, help="largest jaw opening, metres")
+    parser.add_argument("--gripper", default=None, help=_GRIPPER_HELP)
+    parser.add_argument("--gripper-width", type=float, default=None, help=_WIDTH_HELP)
     parser.add_argument("--mu", type=float, default=0.5, help="friction coefficient")
 
 
@@ -425,7 +449,90 @@ def add_grasps_command(subparsers: Subparsers) -> None:
     _gripper_arguments(parser)
 
 
-from service.evaluation import add_eval_command  # noqa: E402 (listed with the others below)
+# ---- export -------------------------------------------------------------------------------------
+def add_export_command(subparsers: Subparsers) -> None:
+    """`gtp export OBJECT_ID [--format json|acronym] [--out FILE]`: a stored object's grasps."""
+
+    def export(args: argparse.Namespace) -> int:
+        from service.errors import ServiceError
+        from service.export import export_acronym, export_json
+
+        service = _service(Settings())
+        try:
+            if args.format == "json":
+                data = (
+                    json.dumps(export_json(service, args.object_id), default=str, indent=2) + "\n"
+                ).encode()
+            else:
+                data = export_acronym(service, args.object_id)
+        except ServiceError as error:
+            print(f"error: {error.detail}", file=sys.stderr)
+            return 2
+        finally:
+            service.close()
+        out = args.out or (None if args.format == "json" else Path(f"object-{args.object_id}.h5"))
+        if out is None:
+            sys.stdout.write(data.decode())
+        else:
+            Path(out).write_bytes(data)
+            print(f"wrote {out} ({len(data)} bytes)", file=sys.stderr)
+        return 0
+
+    parser = subparsers.add_parser(
+        "export", help="write a stored object's grasps: v2 JSON or an ACRONYM-style HDF5 file"
+    )
+    parser.add_argument("object_id", type=int, help="the stored object's id (GET /objects)")
+    parser.add_argument("--format", default="json", choices=["json", "acronym"], help="default json")
+    parser.add_argument(
+        "--out", type=Path, default=None, help="file to write (json default: stdout; acronym: object-ID.h5)"
+    )
+    parser.set_defaults(func=export)
+
+
+# ---- eval ---------------------------------------------------------------------------------------
+def add_eval_command(subparsers: Subparsers) -> None:
+    """`gtp eval`: the leave-one-out evaluation (service/evaluation/) on the catalog or a mesh folder."""
+
+    def run(args: argparse.Namespace) -> int:
+        from gtp.transfer import METHODS
+        from service.evaluation import Protocol, run_eval
+
+        methods = args.methods.split(",") if args.methods else list(METHODS)
+        unknown = [m for m in methods if m not in METHODS]
+        if unknown:
+            print(
+                f"unknown method(s) {', '.join(unknown)}; choose from {', '.join(METHODS)}", file=sys.stderr
+            )
+            return 2
+        protocol = Protocol(
+            tuple(methods), seed=args.seed, top_k=args.top_k, grasps_per_part=args.grasps_per_part
+        )
+        return run_eval(
+            protocol,
+            meshes=Path(args.meshes) if args.meshes else None,
+            out=Path(args.out) if args.out else None,
+            names=args.objects.split(",") if args.objects else None,
+            progress=not args.no_progress,
+        )
+
+    parser = subparsers.add_parser(
+        "eval", help="run the study's leave-one-out protocol (Table 1) and write a report"
+    )
+    parser.add_argument("--meshes", help="a folder of meshes to evaluate instead of the demo catalog")
+    parser.add_argument(
+        "--out", help="output folder for report.md, results.json and the figure "
+        "(default eval-out/catalog or eval-out/meshes)"
+    )  # fmt: skip
+    parser.add_argument("--methods", help="comma-separated transfer methods (default: all)")
+    parser.add_argument("--objects", help="comma-separated object names to keep (default: all)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of every random step (default 0)")
+    parser.add_argument(
+        "--top-k", type=int, default=3, help="stored parts matched per query part (default 3)"
+    )
+    parser.add_argument("--grasps-per-part", type=int, default=64, help="grasps stored per part (default 64)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.set_defaults(func=run)
+
 
 SUBCOMMANDS: list[Callable[[Subparsers], None]] = [
     add_serve_command,
@@ -436,6 +543,7 @@ SUBCOMMANDS: list[Callable[[Subparsers], None]] = [
     add_segment_command,
     add_grasps_command,
     add_eval_command,
+    add_export_command,
 ]
 
 

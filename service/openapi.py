@@ -21,7 +21,12 @@ WRITE_SECURITY: dict[str, Any] = {"security": [{"bearer": []}]}
 
 def _problem_answers(operation: dict[str, Any]) -> None:
     for code, answer in operation.get("responses", {}).items():
-        if code.isdigit() and 400 <= int(code) < 500:
+        if not code.isdigit():
+            continue
+        # Every 4xx is a problem; a 5xx when the route declared it as one (GET /health's 503 is a
+        # degraded HealthOut, not a problem).
+        declared = "application/problem+json" in answer.get("content", {})
+        if 400 <= int(code) < 500 or (int(code) >= 500 and declared):
             answer["content"] = {"application/problem+json": {"schema": PROBLEM_REF}}
 
 

@@ -21,6 +21,7 @@ PART_COLOURS = (
     "#8c564b", "#e377c2", "#17becf", "#bcbd22", "#7f7f7f",
 )  # fmt: skip
 PLANNED_COLOUR = "#ff7f0e"
+ADAPTED_COLOUR = "#9467bd"
 QUALITY_SCALE = "Viridis"
 SURFACE_RESOLUTION = 24
 MAX_DOTS_PER_PART = 400
@@ -226,7 +227,8 @@ def transfer_figure(
     stored: dict[int, PartRow],
 ) -> dict[str, Any]:
     """The figure of a transfer: left, the query mesh by part with its grasps (transferred by quality,
-    planned in one colour); right, each query part's best stored match with the grasps used as sources."""
+    adapted and planned each in one colour); right, each query part's best stored match with the grasps
+    used as sources."""
     labels = np.asarray(face_labels, dtype=np.int64)
     data: list[dict[str, Any]] = []
     for part in result["parts"]:
@@ -243,9 +245,16 @@ def transfer_figure(
             )
         )
     transferred = [g for g in result["grasps"] if g["origin"] == "transferred"]
+    adapted = [g for g in result["grasps"] if g["origin"] == "adapted"]
     planned = [g for g in result["grasps"] if g["origin"] == "planned"]
     data += _scene_of(
         grasp_traces(transferred, f"{len(transferred)} transferred", _sources(transferred)), "scene"
+    )
+    data += _scene_of(
+        grasp_traces(
+            adapted, f"{len(adapted)} adapted from stored grasps", _sources(adapted), ADAPTED_COLOUR
+        ),
+        "scene",
     )
     data += _scene_of(
         grasp_traces(planned, f"{len(planned)} planned on the query", _sources(planned), PLANNED_COLOUR),
@@ -293,8 +302,13 @@ def _sources(grasps: Sequence[dict[str, Any]]) -> list[str]:
         head = f"quality {g['quality']:.2f}, width {g['width']:.3f} m, query part {g['query_part']}"
         if g["origin"] == "transferred":
             head += f"; from grasp {g['source_grasp_id']} of stored part {g['source_part_id']}"
+        elif g["origin"] == "adapted":
+            head += (
+                f"; seeded by grasp {g['source_grasp_id']} of stored part {g['source_part_id']}, "
+                "landed further from it than a transfer"
+            )
         else:
-            head += "; planned on the query (nothing stored matched)"
+            head += "; planned on the query (too few stored grasps landed on this part)"
         labels.append(head)
     return labels
 

@@ -13,7 +13,7 @@ Rows3 = Annotated[list[Vec3], Field(min_length=3, max_length=3)]
 
 MeshFormat = Literal["stl", "obj", "ply", "off", "glb"]
 TransferMethod = Literal["gtp", "paper"]
-GraspOrigin = Literal["transferred", "planned"]
+GraspOrigin = Literal["transferred", "adapted", "planned"]
 
 QUALITY = (
     "antipodality in [0, 1]: with u = (c2 - c1)/|c2 - c1|, 1 - max(angle(u, -n1), angle(u, n2)) / atan(mu), "
@@ -59,6 +59,9 @@ class SuperquadricOut(BaseModel):
     translation: Vec3 = Field(description="the part's centre in the mesh frame, metres")
 
 
+Pose = list[list[float]]
+
+
 class GraspOut(BaseModel):
     model_config = _examples(GRASP_EXAMPLE)
 
@@ -66,12 +69,31 @@ class GraspOut(BaseModel):
     normals: Pair = Field(description="outward unit normals of the faces the two contacts lie on")
     width: float = Field(description="|c2 - c1|: the jaw opening this grasp needs, metres")
     quality: float = Field(ge=0, le=1, description=QUALITY)
+    pose: Pose | None = Field(
+        None,
+        description="v2: the gripper frame in the mesh frame, 4x4 by rows (z approach, x closing through "
+        "both contacts, grasp centre at their midpoint); the opened gripper there misses the object",
+    )
+    approach: Vec3 | None = Field(None, description="v2: the approach direction, the pose's z axis")
+    robust_quality: float | None = Field(
+        None, description="v2: probability of force closure under pose and friction noise, in [0, 1]"
+    )
+    collision_free: bool | None = Field(None, description="v2: the opened gripper at pose misses the object")
+
+
+GripperLabel = str | dict[str, Any] | None
 
 
 class StoredGraspOut(GraspOut):
     model_config = _examples({**GRASP_EXAMPLE, "id": 117})
 
     id: int
+    clearance: float | None = Field(
+        None, description="v2: lower bound on the opened gripper's distance to the object, metres"
+    )
+    gripper: GripperLabel = Field(
+        None, description="v2: the gripper the grasp was planned for: a preset name or its JSON object"
+    )
 
 
 class ObjectOut(BaseModel):
@@ -126,6 +148,9 @@ class StoredObjectOut(BaseModel):
         description="true when these exact bytes were already stored: the answer is the stored object "
         "(its name and category as first given; the ones sent now are ignored) and nothing new is stored",
     )
+    warnings: list[str] = Field(
+        default_factory=list, description="sentences about a usable but suspicious mesh (e.g. its unit)"
+    )
 
 
 class PartOut(ObjectPartOut):
@@ -146,6 +171,9 @@ class SegmentOut(BaseModel):
     parts: list[SegmentPartOut]
     labels: list[int] = Field(description="part index of every face of the uploaded mesh")
     watertight: bool
+    warnings: list[str] = Field(
+        default_factory=list, description="sentences about a usable but suspicious mesh (e.g. its unit)"
+    )
 
 
 class PlanStats(BaseModel):
@@ -154,10 +182,78 @@ class PlanStats(BaseModel):
     timing_ms: dict[str, float] = Field(description="milliseconds per stage, and 'total'")
 
 
+class RobotPlanStats(PlanStats):
+    antipodal: int = Field(description="antipodal candidate pairs among those attempted")
+    collision_rejected: int = Field(description="antipodal pairs with no collision-free approach")
+    jaw_rejected: int = Field(
+        description="pairs with a free approach whose jaws, closed along it, meet other material first"
+    )
+
+
 class PlanOut(BaseModel):
     grasps: list[GraspOut]
-    stats: PlanStats
+    stats: RobotPlanStats
     watertight: bool
+    warnings: list[str] = Field(
+        default_factory=list, description="sentences about a usable but suspicious mesh (e.g. its unit)"
+    )
+
+
+class GripperBoxOut(BaseModel):
+    name: str
+    extents: Vec3
+    centre: Vec3 = Field(description="box centre in the gripper frame")
+
+
+class GripperOut(BaseModel):
+    name: str
+    max_opening: float
+    finger_thickness: float
+    finger_width: float
+    finger_z: list[float]
+    palm_min: Vec3
+    palm_max: Vec3
+    centre_depth: float
+    boxes_at_max_opening: list[GripperBoxOut]
+
+
+class GrippersOut(BaseModel):
+    default: str
+    grippers: list[GripperOut]
+
+
+class EvaluatedGraspOut(BaseModel):
+    pose: Pose
+    contacts: list[Vec3] | None = Field(description="where the closing jaws meet the surface; null: nothing")
+    normals: list[Vec3] | None
+    width: float
+    collision_free: bool
+    quality: float
+    robust_quality: float
+    valid: bool
+
+
+class EvaluateOut(BaseModel):
+    grasps: list[EvaluatedGraspOut]
+    watertight: bool
+
+
+class ExportGraspOut(BaseModel):
+    id: int
+    part_id: int
+    part_index: int
+    pose: Pose | None
+    contacts: list[Vec3]
+    normals: list[Vec3]
+    width: float
+    quality: float
+    robust_quality: float | None
+    gripper: GripperLabel
+
+
+class ExportOut(BaseModel):
+    object: ObjectOut
+    grasps: list[ExportGraspOut]
 
 
 class MatchOut(BaseModel):
@@ -165,10 +261,26 @@ class MatchOut(BaseModel):
     object_id: int
     object_name: str
     distance: float = Field(description=DISTANCE)
+    size_ratio: float = Field(
+        description="the stored part's size over the query part's (cube roots of volumes)"
+    )
+    fit_share: float = Field(
+        description="share of the stored part's grasps whose opening fits the gripper once mapped onto "
+        "the query part"
+    )
+    note: str | None = Field(description="why the match is a poor fit (size or gripper), or null")
 
 
 class TransferPartOut(SegmentPartOut):
     matches: list[MatchOut] = Field(description="the most similar stored parts, most alike first")
+
+
+class FidelityOut(BaseModel):
+    turn_deg: float = Field(
+        description="angle between the landed jaw axis and the source grasp's axis mapped through the "
+        "part alignment, degrees"
+    )
+    shift_m: float = Field(description="distance between the landed and the mapped grasp centre, metres")
 
 
 class TransferGraspOut(GraspOut):
@@ -179,32 +291,60 @@ class TransferGraspOut(GraspOut):
             "origin": "transferred",
             "source_part_id": 3,
             "source_grasp_id": 117,
+            "fidelity": {"turn_deg": 2.5, "shift_m": 0.001},
         }
     )
 
-    query_part: int = Field(description="index of the query part the grasp holds")
+    query_part: int = Field(description="index of the query part the grasp holds (both contacts lie on it)")
     origin: GraspOrigin = Field(
-        description="'transferred': carried over from stored grasp `source_grasp_id`; 'planned': planned on "
-        "the query because nothing stored gave a valid grasp for this part (sources null)"
+        description="'transferred': carried over from source_grasp_id within 10 degrees and 1 cm of it "
+        "as mapped; 'adapted': seeded by source_grasp_id but landed further away, so what was known of "
+        "the source grasp does not apply to it; 'planned': planned on the query part itself because "
+        "nothing stored gave enough valid grasps for this part (sources null)"
     )
     source_part_id: int | None
     source_grasp_id: int | None
+    fidelity: FidelityOut | None = Field(
+        description="how far the grasp moved from its source; null if planned"
+    )
+
+
+class TransferStats(PlanStats):
+    faithful: int = Field(description="valid transferred grasps within the fidelity limits")
+    planned: int = Field(description="grasps planned on the query to top up parts that got too few")
+    collision_rejected: int = Field(description="landed grasps with no collision-free pose on the query")
+    jaw_rejected: int = Field(
+        description="landed grasps whose jaws, closed along the free pose, meet other material first"
+    )
 
 
 class TransferOut(BaseModel):
     parts: list[TransferPartOut]
     grasps: list[TransferGraspOut] = Field(description="valid grasps only, best first")
-    stats: PlanStats
+    stats: TransferStats
     watertight: bool
+    warnings: list[str] = Field(
+        default_factory=list, description="sentences about a usable but suspicious mesh (e.g. its unit)"
+    )
 
 
 class HealthOut(BaseModel):
-    model_config = _examples({"status": "ok", "database": "sqlite", "objects": 7, "parts": 19})
+    model_config = _examples(
+        {"status": "ok", "database": "sqlite", "objects": 7, "parts": 19},
+        {
+            "status": "degraded",
+            "database": "sqlite",
+            "detail": "the database does not answer; requests that read or write will get 503 until it does",
+        },
+    )
 
-    status: Literal["ok"]
+    status: Literal["ok", "degraded"] = Field(
+        description="'ok', or 'degraded' (with status 503) when the database is unavailable"
+    )
     database: Literal["sqlite", "postgresql"]
-    objects: int
-    parts: int
+    objects: int | None = Field(None, description="stored objects; absent when degraded")
+    parts: int | None = Field(None, description="stored parts; absent when degraded")
+    detail: str | None = Field(None, description="when degraded: what is wrong")
 
 
 class Problem(BaseModel):
@@ -231,6 +371,8 @@ PROBLEM_TEXT = {
     413: "the upload is over GTP_MAX_UPLOAD_BYTES",
     415: "the mesh format is not one of stl, obj, ply, off, glb",
     422: "a field is missing or out of range, or the mesh is empty, broken, degenerate or has too many faces",
+    503: "the server cannot answer now: every worker is busy, the request ran over its time budget, or the "
+    "database does not answer; retry after the Retry-After seconds",
 }
 
 

@@ -6,18 +6,31 @@ from typing import Annotated
 
 from fastapi import APIRouter, Form
 
-from service import usecases, views
-from service.deps import FormatField, MeshField, MuField, Svc, WidthField, load_upload
+from service import transfer, usecases, views
+from service.deps import (
+    HEAVY,
+    ExcludedIds,
+    FormatField,
+    GripperField,
+    MeshField,
+    MuField,
+    RankByField,
+    Svc,
+    WidthField,
+    load_upload,
+)
+from service.grippers import resolve_gripper
 from service.schemas import PlanOut, SegmentOut, TransferMethod, TransferOut, problem_responses
 
-router = APIRouter(tags=["compute"], responses=problem_responses(413, 415, 422))
+router = APIRouter(tags=["compute"], responses=problem_responses(413, 415, 422, 503), dependencies=[HEAVY])
 
 
 @router.post("/segment", response_model=SegmentOut, summary="Cut a mesh into superquadric parts")
 def post_segment(svc: Svc, mesh: MeshField, file_format: FormatField = None) -> dict:
     """The mesh's superquadric parts and the part index of every face."""
     _, loaded = load_upload(svc, mesh, file_format)
-    return views.segment_view(usecases.segment(svc, loaded.mesh), loaded.watertight)
+    out = views.segment_view(usecases.segment(svc, loaded.mesh), loaded.watertight)
+    return {**out, "warnings": list(loaded.warnings)}
 
 
 @router.post("/grasps", response_model=PlanOut, summary="Plan grasps on a whole mesh")
@@ -25,14 +38,17 @@ def post_grasps(
     svc: Svc,
     mesh: MeshField,
     n: Annotated[int, Form(ge=1, le=4096)] = 64,
-    gripper_width: WidthField = 0.085,
+    gripper: GripperField = None,
+    gripper_width: WidthField = None,
     mu: MuField = 0.5,
+    rank_by: RankByField = "quality",
     file_format: FormatField = None,
 ) -> dict:
-    """Grasps planned directly on the whole mesh, best quality first."""
+    """Robust, collision-free grasps for the gripper planned directly on the whole mesh, best first."""
+    hand = resolve_gripper(gripper, gripper_width)
     _, loaded = load_upload(svc, mesh, file_format)
-    result = usecases.plan(svc, loaded.mesh, n, gripper_width=gripper_width, mu=mu)
-    return views.plan_view(result, loaded.watertight)
+    result = usecases.plan(svc, loaded.mesh, n, gripper=hand, mu=mu)
+    return {**views.plan_view(result, loaded.watertight, rank_by), "warnings": list(loaded.warnings)}
 
 
 @router.post("/transfer", response_model=TransferOut, summary="Carry stored grasps over to a new mesh")
@@ -41,9 +57,11 @@ def post_transfer(
     mesh: MeshField,
     top_k: Annotated[int, Form(ge=1, le=100)] = 3,
     max_grasps: Annotated[int, Form(ge=1, le=10_000)] = 100,
-    gripper_width: WidthField = 0.085,
+    gripper: GripperField = None,
+    gripper_width: WidthField = None,
     mu: MuField = 0.5,
-    exclude_object_id: Annotated[list[int] | None, Form()] = None,
+    rank_by: RankByField = "quality",
+    exclude_object_id: ExcludedIds = None,
     method: Annotated[
         TransferMethod,
         Form(
@@ -53,16 +71,18 @@ def post_transfer(
     ] = "gtp",
     file_format: FormatField = None,
 ) -> dict:
-    """Grasps for the mesh carried over from the most similar stored parts."""
+    """Grasps for the mesh carried over from the most similar stored parts, posed for the gripper."""
+    hand = resolve_gripper(gripper, gripper_width)
     _, loaded = load_upload(svc, mesh, file_format)
-    outcome = usecases.transfer_mesh(
+    outcome = transfer.transfer_mesh(
         svc,
         loaded.mesh,
         top_k=top_k,
         max_grasps=max_grasps,
-        gripper_width=gripper_width,
+        gripper=hand,
         mu=mu,
         exclude_object_ids=exclude_object_id or (),
         method=method,
+        rank_by=rank_by,
     )
-    return views.transfer_view(outcome, loaded.watertight)
+    return {**views.transfer_view(outcome, loaded.watertight), "warnings": list(loaded.warnings)}

@@ -7,7 +7,25 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, Form, Query, Request, Response
 
 from service import usecases, views
-from service.deps import FormatField, MeshField, MuField, Svc, WidthField, load_upload, require_key
+from service.deps import (
+    HEAVY,
+    MAX_ID,
+    CategoryField,
+    CategoryQuery,
+    FormatField,
+    GripperField,
+    MeshField,
+    MuField,
+    NameField,
+    ObjectId,
+    Offset,
+    PartId,
+    Svc,
+    WidthField,
+    load_upload,
+    require_key,
+)
+from service.grippers import resolve_gripper
 from service.openapi import WRITE_SECURITY
 from service.schemas import (
     ObjectDetailOut,
@@ -31,31 +49,26 @@ router = APIRouter(tags=["store"])
             "model": StoredObjectOut,
             "description": "these bytes were already stored: the stored object, `stored_before: true`",
         },
-        **problem_responses(401, 413, 415, 422),
+        **problem_responses(401, 413, 415, 422, 503),
     },
-    dependencies=[Depends(require_key)],
+    dependencies=[Depends(require_key), HEAVY],
     openapi_extra=WRITE_SECURITY,
 )
 def post_parts(
     svc: Svc,
     response: Response,
     mesh: MeshField,
-    name: Annotated[
-        str,
-        Form(
-            min_length=1,
-            max_length=200,
-            description="required: the object's name; kept from the first upload when the same bytes "
-            "come again",
-        ),
-    ],
-    category: Annotated[str | None, Form(max_length=100)] = None,
+    name: NameField,
+    category: CategoryField = None,
     grasps_per_part: Annotated[int, Form(ge=0, le=1024)] = 64,
-    gripper_width: WidthField = 0.085,
+    gripper: GripperField = None,
+    gripper_width: WidthField = None,
     mu: MuField = 0.5,
     file_format: FormatField = None,
 ) -> dict:
-    """Segment the mesh, plan grasps per part and store it all (201); the same bytes again: 200."""
+    """Segment the mesh, plan robot grasps per part for the gripper and store it all (201); the same
+    bytes again: 200."""
+    hand = resolve_gripper(gripper, gripper_width)
     data, loaded = load_upload(svc, mesh, file_format)
     stored = usecases.store_object(
         svc,
@@ -64,12 +77,16 @@ def post_parts(
         name=name,
         category=category or None,
         grasps_per_part=grasps_per_part,
-        gripper_width=gripper_width,
         mu=mu,
+        gripper=hand,
     )
     response.status_code = 201 if stored.created else 200
     response.headers["Location"] = f"/objects/{stored.row.id}"
-    return {**views.stored_object_view(stored.row), "stored_before": not stored.created}
+    return {
+        **views.stored_object_view(stored.row),
+        "stored_before": not stored.created,
+        "warnings": list(loaded.warnings),
+    }
 
 
 @router.get(
@@ -84,7 +101,7 @@ def post_parts(
                 "Link": {"description": '<...?after_id=N&limit=L>; rel="next" while more may follow'},
             },
         },
-        **problem_responses(422),
+        **problem_responses(422, 503),
     },
 )
 def get_objects(
@@ -93,9 +110,10 @@ def get_objects(
     response: Response,
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
     after_id: Annotated[
-        int | None, Query(ge=0, description="keyset paging: objects with a larger id (the Link header's)")
+        int | None,
+        Query(ge=0, le=MAX_ID, description="keyset paging: objects with a larger id (the Link header's)"),
     ] = None,
-    offset: Annotated[int, Query(ge=0, description="ignored when after_id is given")] = 0,
+    offset: Annotated[int, Query(ge=0, le=MAX_ID, description="ignored when after_id is given")] = 0,
 ) -> list[dict]:
     """Stored objects, oldest first: a JSON array, with the total and the next page in headers."""
     rows, total = usecases.page_objects(svc, limit=limit, after_id=after_id, offset=offset)
@@ -112,9 +130,9 @@ def get_objects(
     "/objects/{object_id}",
     response_model=ObjectDetailOut,
     summary="One stored object with its parts",
-    responses=problem_responses(404, 422),
+    responses=problem_responses(404, 422, 503),
 )
-def get_object(svc: Svc, object_id: int) -> dict:
+def get_object(svc: Svc, object_id: ObjectId) -> dict:
     """One stored object with its parts."""
     return views.object_detail_view(usecases.get_object(svc, object_id))
 
@@ -123,24 +141,24 @@ def get_object(svc: Svc, object_id: int) -> dict:
     "/objects/{object_id}",
     status_code=204,
     summary="Delete a stored object with its parts and grasps",
-    responses=problem_responses(401, 404, 422),
+    responses=problem_responses(401, 404, 422, 503),
     dependencies=[Depends(require_key)],
     openapi_extra=WRITE_SECURITY,
 )
-def delete_object(svc: Svc, object_id: int) -> Response:
+def delete_object(svc: Svc, object_id: ObjectId) -> Response:
     """Remove the object with its parts and grasps."""
     usecases.delete_object(svc, object_id)
     return Response(status_code=204)
 
 
 @router.get(
-    "/parts", response_model=list[PartOut], summary="List stored parts", responses=problem_responses(422)
+    "/parts", response_model=list[PartOut], summary="List stored parts", responses=problem_responses(422, 503)
 )
 def get_parts(
     svc: Svc,
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
-    offset: Annotated[int, Query(ge=0)] = 0,
-    category: str | None = None,
+    offset: Offset = 0,
+    category: CategoryQuery = None,
 ) -> list[dict]:
     """Stored parts by id, optionally only those of objects of one category."""
     rows = usecases.list_parts(svc, limit=limit, offset=offset, category=category)
@@ -151,8 +169,8 @@ def get_parts(
     "/parts/{part_id}",
     response_model=PartDetailOut,
     summary="One stored part with its grasps",
-    responses=problem_responses(404, 422),
+    responses=problem_responses(404, 422, 503),
 )
-def get_part(svc: Svc, part_id: int) -> dict:
+def get_part(svc: Svc, part_id: PartId) -> dict:
     """One stored part with its grasps."""
     return views.part_detail_view(usecases.get_part(svc, part_id))

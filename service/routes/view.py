@@ -15,8 +15,21 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Form, Request
 from fastapi.responses import HTMLResponse
 
-from service import scene, usecases, views
-from service.deps import FormatField, MeshField, MuField, Svc, WidthField, load_upload
+from service import scene, transfer, usecases, views
+from service.deps import (
+    HEAVY,
+    ExcludedIds,
+    FormatField,
+    GripperField,
+    MeshField,
+    MuField,
+    ObjectId,
+    RankByField,
+    Svc,
+    WidthField,
+    load_upload,
+)
+from service.grippers import resolve_gripper
 from service.schemas import TransferMethod, problem_responses
 
 TEMPLATES = Path(__file__).resolve().parents[1] / "templates"
@@ -26,9 +39,10 @@ STORED_NOTE = (
     "quality (0 to 1); grasps that carry a pose also show a gripper outline."
 )
 TRANSFER_NOTE = (
-    "Left: the uploaded mesh with its faces coloured by part, transferred grasps coloured by quality and "
-    "grasps planned on the query (no stored part gave a valid one) in orange. Right: each query part's best "
-    "stored match, in the query part's colour, with the stored grasps that were carried over."
+    "Left: the uploaded mesh with its faces coloured by part, transferred grasps coloured by quality, "
+    "grasps adapted from a stored grasp (landed further from it) in purple and grasps planned on the query "
+    "(too few stored ones landed on the part) in orange. Right: each query part's best stored match, in the "
+    "query part's colour, with the stored grasps that were used as seeds."
 )
 
 router = APIRouter(tags=["viewer"])
@@ -90,9 +104,9 @@ def view_index(request: Request, svc: Svc) -> HTMLResponse:
     "/objects/{object_id}/view",
     response_class=HTMLResponse,
     summary="Viewer: a stored object's parts and grasps",
-    responses=problem_responses(404, 422),
+    responses=problem_responses(404, 422, 503),
 )
-def view_object(request: Request, svc: Svc, object_id: int) -> HTMLResponse:
+def view_object(request: Request, svc: Svc, object_id: ObjectId) -> HTMLResponse:
     """An HTML page drawing the object's parts, coloured, and its stored grasps by quality."""
     row, parts = usecases.object_for_view(svc, object_id)
     figure = scene.object_figure(row, parts)
@@ -110,7 +124,8 @@ def view_transfer_form(request: Request) -> HTMLResponse:
     "/transfer/view",
     response_class=HTMLResponse,
     summary="Viewer: a transfer drawn",
-    responses=problem_responses(413, 415, 422),
+    responses=problem_responses(413, 415, 422, 503),
+    dependencies=[HEAVY],
 )
 def view_transfer(
     request: Request,
@@ -118,23 +133,27 @@ def view_transfer(
     mesh: MeshField,
     top_k: Annotated[int, Form(ge=1, le=100)] = 3,
     max_grasps: Annotated[int, Form(ge=1, le=10_000)] = 100,
-    gripper_width: WidthField = 0.085,
+    gripper: GripperField = None,
+    gripper_width: WidthField = None,
     mu: MuField = 0.5,
-    exclude_object_id: Annotated[list[int] | None, Form()] = None,
+    rank_by: RankByField = "quality",
+    exclude_object_id: ExcludedIds = None,
     method: Annotated[TransferMethod, Form()] = "gtp",
     file_format: FormatField = None,
 ) -> HTMLResponse:
     """The fields of POST /transfer; an HTML page with the query parts, matches and grasps drawn."""
+    hand = resolve_gripper(gripper, gripper_width)
     _, loaded = load_upload(svc, mesh, file_format)
-    outcome = usecases.transfer_mesh(
+    outcome = transfer.transfer_mesh(
         svc,
         loaded.mesh,
         top_k=top_k,
         max_grasps=max_grasps,
-        gripper_width=gripper_width,
+        gripper=hand,
         mu=mu,
         exclude_object_ids=exclude_object_id or (),
         method=method,
+        rank_by=rank_by,
     )
     result = views.transfer_view(outcome, loaded.watertight)
     best = [p["matches"][0]["part_id"] for p in result["parts"] if p["matches"]]

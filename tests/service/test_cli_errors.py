@@ -86,7 +86,7 @@ def test_demo_migrates_an_unmigrated_database_first(monkeypatch, tmp_path, capsy
     (tmp_path / "gtp.db").write_bytes(b"")
     monkeypatch.setenv("GTP_DATABASE_URL", f"sqlite:///{tmp_path / 'gtp.db'}")
     seen = []
-    monkeypatch.setattr(service.usecases, "load_demo", lambda svc: seen.append(svc) or [])
+    monkeypatch.setattr(service.usecases, "load_demo", lambda svc, gripper=None: seen.append(svc) or [])
     assert main(["demo"]) == 0
     assert "applied pending migrations" in capsys.readouterr().err
     assert len(seen) == 1
@@ -116,7 +116,8 @@ def test_a_bad_setting_is_one_line_naming_the_variable(env, monkeypatch, tmp_pat
 @pytest.mark.parametrize(
     ("argv", "shown"),
     [
-        (["transfer", "--help"], "(default: 0.085)"),
+        # main made --gripper-width default None (the preset's opening); another default stands in.
+        (["transfer", "--help"], "(default: 100)"),
         (["serve", "--help"], "(default: 8000)"),
         (["ingest", "--help"], "--no-progress"),
         (["grasps", "--help"], "(default: 64)"),

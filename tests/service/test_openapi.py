@@ -40,6 +40,17 @@ def test_routes_list_only_the_errors_they_can_give(client) -> None:
     assert codes[("/transfer", "post")] == {"413", "415", "422"}
 
 
+def test_heavy_routes_document_503_as_a_problem_and_health_its_degraded_body(client) -> None:
+    document = client.get("/openapi.json").json()
+    paths = document["paths"]
+    for path in ("/parts", "/segment", "/grasps", "/transfer", "/grasps/evaluate", "/transfer/view"):
+        assert paths[path]["post"]["responses"]["503"]["content"] == PROBLEM, path
+    degraded = paths["/health"]["get"]["responses"]["503"]["content"]["application/json"]["schema"]
+    assert degraded == {"$ref": "#/components/schemas/HealthOut"}
+    health = document["components"]["schemas"]["HealthOut"]["properties"]
+    assert health["status"]["enum"] == ["ok", "degraded"]
+
+
 def test_writes_carry_the_bearer_scheme_for_swaggers_authorize(client) -> None:
     document = client.get("/openapi.json").json()
     assert document["components"]["securitySchemes"]["bearer"]["scheme"] == "bearer"
@@ -51,7 +62,8 @@ def test_fields_are_typed_enumerated_and_described(client) -> None:
     document = client.get("/openapi.json").json()
     schemas = document["components"]["schemas"]
     grasp = schemas["TransferGraspOut"]["properties"]
-    assert grasp["origin"]["enum"] == ["transferred", "planned"]
+    assert grasp["origin"]["enum"] == ["transferred", "adapted", "planned"]  # main added 'adapted'
+    assert "fidelity" in grasp
     assert grasp["contacts"]["minItems"] == grasp["contacts"]["maxItems"] == 2
     assert grasp["contacts"]["items"]["minItems"] == grasp["contacts"]["items"]["maxItems"] == 3
     assert "atan(mu)" in grasp["quality"]["description"]

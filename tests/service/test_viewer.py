@@ -33,9 +33,13 @@ def test_object_view_draws_every_part_and_every_stored_grasp(client, stored) -> 
     figure = _figure(response.text)
     surfaces = [t for t in figure["data"] if t["type"] == "mesh3d"]
     assert len(surfaces) == len(stored["parts"])
-    jaws = [t for t in figure["data"] if t.get("mode") == "lines"]
+    lines = [t for t in figure["data"] if t.get("mode") == "lines"]
+    # Since main's robot grasps every stored grasp carries a pose, drawn as a gripper outline too.
+    jaws = [t for t in lines if not t["name"].endswith("gripper at pose")]
+    outlines = [t for t in lines if t["name"].endswith("gripper at pose")]
     n_grasps = sum(p["n_grasps"] for p in stored["parts"])
     assert len(jaws) == 1 and len(jaws[0]["x"]) == 3 * n_grasps  # two contacts and a break per grasp
+    assert len(outlines) == 1
     assert "&lt;/script&gt;" in response.text  # the name is escaped in the title, not closing the script
 
 

@@ -1,0 +1,475 @@
+"""The transfer use-case: grasps for a new mesh from the stored parts most similar to its parts.
+
+Read top to bottom: segment the query, shortlist and rank stored parts per query part, carry their
+grasps over, top up parts that got too few with grasps planned on them, and choose what to return.
+`gtp eval` calls `transfer_mesh` on the same code path as POST /transfer.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterable
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import trimesh
+from sqlalchemy.orm import Session
+
+from gtp import tol
+from gtp.grasps import DEFAULT_MU, Grasps, assign_grasps
+from gtp.gripper import Gripper
+from gtp.poses import CollisionChecker
+from gtp.ranking import SHORTLIST_FACTOR, fit_share, rank_candidates
+from gtp.rays import RayCaster
+from gtp.registration import PartAlignment
+from gtp.robot_grasps import RobotGrasps, plan_robot_grasps, pose_contacts
+from gtp.robust import robust_quality
+from gtp.segmentation import Part, Segmentation, segment_mesh
+from gtp.similarity import occupancy_bits, part_size, rank_parts
+from gtp.superquadric import Superquadric
+from gtp.transfer import METHODS, transfer_grasps
+from service.errors import InvalidInput
+from service.grippers import resolve_gripper
+from service.store import repositories
+from service.usecases import Service
+
+DEFAULT_METHOD = "gtp"
+# Every query part gets at least this many valid grasps, and a response at least
+# min(max_grasps, MIN_GRASPS_PER_RESPONSE): where transfer falls short, grasps planned on the part
+# top it up (origin 'planned', never counted in attempted / valid).
+MIN_GRASPS_PER_PART = 8
+MIN_GRASPS_PER_RESPONSE = 20
+# Origins of a returned grasp: carried over faithfully from a stored grasp; seeded by a stored grasp
+# but landed beyond the fidelity limits (gtp.transfer.is_faithful); planned on the query itself.
+ORIGINS = ("transferred", "adapted", "planned")
+TRANSFERRED, ADAPTED, PLANNED = range(3)
+# A match says so when the stored part is more than SIZE_MISMATCH times larger or smaller than the
+# query part, or fewer than POOR_FIT of its grasps fit the gripper once mapped onto it.
+SIZE_MISMATCH = 2.0
+POOR_FIT = 0.5
+# What orders the returned grasps (form field rank_by); quality breaks ties.
+RANK_BY = ("quality", "robust_quality")
+
+
+@dataclass(frozen=True)
+class Match:
+    """A stored part ranked for a query part.
+
+    distance: 0 for the same normalised solid; the study's volume difference (in [0, 1]) for method
+    'paper', gtp's combined distance (volume difference + size and surface-shape terms + alignment
+    residual relative to the query part's size) for 'gtp'.
+    """
+
+    part_id: int
+    object_id: int
+    object_name: str
+    distance: float
+    size_ratio: float
+    fit_share: float
+
+    @property
+    def note(self) -> str | None:
+        """A sentence when the stored part is a poor fit for the query part or the gripper."""
+        notes = []
+        if self.size_ratio > SIZE_MISMATCH or self.size_ratio < 1.0 / SIZE_MISMATCH:
+            notes.append(f"the stored part is {self.size_ratio:.2g} times the query part's size")
+        if self.fit_share < POOR_FIT:
+            notes.append(
+                f"only {self.fit_share:.0%} of its grasps fit the gripper once mapped onto the query part"
+            )
+        return "; ".join(notes) or None
+
+
+@dataclass(frozen=True)
+class TransferOutcome:
+    """Grasps for a query mesh, carried over from stored parts or planned where transfer fell short.
+
+    segmentation    : the query's parts
+    matches         : per query part, its ranked stored parts
+    grasps          : k valid grasps, best quality first (each part's best MIN_GRASPS_PER_PART kept)
+    query_part      : (k,) int query part index of each grasp (both contacts lie on its faces)
+    origin          : (k,) int index into ORIGINS
+    source_part_id  : (k,) int stored part id, -1 for planned grasps
+    source_grasp_id : (k,) int stored grasp id, -1 for planned grasps
+    turn_deg, shift_m : (k,) float fidelity against the source grasp as mapped, NaN for planned grasps
+    pose            : (k, 4, 4) float collision-free mesh_from_gripper pose of each grasp for the gripper
+    robust_quality  : (k,) float in [0, 1]
+    attempted       : stored grasps carried over; valid: those that came out valid with a collision-free
+                      pose whose jaws land on them; faithful: those valid within the fidelity limits
+    collision_rejected : landed grasps with no collision-free pose on the query; jaw_rejected: those
+                      whose jaws, closed along the free pose, meet other material first
+    """
+
+    segmentation: Segmentation
+    matches: list[list[Match]]
+    grasps: Grasps
+    query_part: np.ndarray
+    origin: np.ndarray
+    source_part_id: np.ndarray
+    source_grasp_id: np.ndarray
+    turn_deg: np.ndarray
+    shift_m: np.ndarray
+    pose: np.ndarray
+    robust_quality: np.ndarray
+    attempted: int
+    valid: int
+    faithful: int
+    collision_rejected: int
+    jaw_rejected: int
+    timing_ms: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def transferred(self) -> np.ndarray:
+        """(k,) bool carried over from a stored grasp (faithfully or not)."""
+        return self.origin != PLANNED
+
+
+@dataclass(frozen=True)
+class _StoredPart:
+    superquadric: Superquadric
+    grasps: Grasps
+    grasp_ids: np.ndarray
+    object_id: int
+    object_name: str
+    points: np.ndarray
+
+
+@dataclass(frozen=True)
+class _Ranked:
+    part_id: int
+    distance: float
+    alignment: PartAlignment | None
+    fit_share: float
+
+
+@dataclass(frozen=True)
+class _Found:
+    """A batch of k returned grasps with where each came from; pose (k, 4, 4) and robust_quality (k,)
+    are NaN until the grasps are posed on the query."""
+
+    grasps: Grasps
+    query_part: np.ndarray
+    origin: np.ndarray
+    source_part_id: np.ndarray
+    source_grasp_id: np.ndarray
+    turn_deg: np.ndarray
+    shift_m: np.ndarray
+    pose: np.ndarray
+    robust_quality: np.ndarray
+
+    @classmethod
+    def planned(cls, robot: RobotGrasps, part: int) -> _Found:
+        k = len(robot)
+        none = np.full(k, -1, dtype=np.int64)
+        nan = np.full(k, np.nan)
+        return cls(
+            robot.grasps, np.full(k, part), np.full(k, PLANNED), none, none, nan, nan, robot.pose,
+            robot.robust_quality,
+        )  # fmt: skip
+
+    @classmethod
+    def concatenate(cls, items: list[_Found]) -> _Found:
+        if not items:
+            empty = np.zeros(0, dtype=np.int64)
+            return cls(
+                Grasps.empty(), empty, empty, empty, empty, np.zeros(0), np.zeros(0), np.zeros((0, 4, 4)),
+                np.zeros(0),
+            )  # fmt: skip
+        return cls(
+            Grasps.concatenate([f.grasps for f in items]),
+            *(np.concatenate([getattr(f, name) for f in items]) for name in _FOUND_ARRAYS),
+        )
+
+    def take(self, index: np.ndarray) -> _Found:
+        return _Found(self.grasps.take(index), *(getattr(self, name)[index] for name in _FOUND_ARRAYS))
+
+
+_FOUND_ARRAYS = (
+    "query_part", "origin", "source_part_id", "source_grasp_id", "turn_deg", "shift_m", "pose",
+    "robust_quality",
+)  # fmt: skip
+
+
+class _Clock:
+    """Milliseconds per named stage, measured back to back."""
+
+    def __init__(self) -> None:
+        self.start = self.last = time.perf_counter()
+        self.ms: dict[str, float] = {}
+
+    def lap(self, stage: str) -> None:
+        now = time.perf_counter()
+        self.ms[stage] = (now - self.last) * 1e3
+        self.last = now
+
+    def total(self) -> dict[str, float]:
+        return {**self.ms, "total": (time.perf_counter() - self.start) * 1e3}
+
+
+def transfer_mesh(
+    service: Service,
+    mesh: trimesh.Trimesh,
+    *,
+    top_k: int = 3,
+    max_grasps: int = 100,
+    gripper: Gripper | str | None = None,
+    gripper_width: float | None = None,
+    mu: float = DEFAULT_MU,
+    exclude_object_ids: Iterable[int] = (),
+    method: str = DEFAULT_METHOD,
+    seed: int | None = None,
+    min_grasps_per_part: int = MIN_GRASPS_PER_PART,
+    rank_by: str = "quality",
+) -> TransferOutcome:
+    """Grasps for the mesh from the stored parts most similar to each of its parts, posed for the gripper.
+
+    Every landed grasp is given a collision-free pose for the query's gripper (whatever gripper the
+    stored grasps were planned for) and kept only if one exists and the jaws land on it. A query part
+    left with fewer than min_grasps_per_part (nothing matched, or too few landed) is topped up with robot
+    grasps planned directly on it, as is the response when it would hold fewer than
+    min(max_grasps, MIN_GRASPS_PER_RESPONSE); planned grasps count in neither attempted nor valid.
+    gripper: Gripper, preset name or JSON text (default robotiq-2f85); gripper_width overrides its opening.
+    """
+    if method not in METHODS:
+        raise InvalidInput(f"method {method!r} is not known; use one of {', '.join(METHODS)}")
+    if rank_by not in RANK_BY:
+        raise InvalidInput(f"rank_by {rank_by!r} is not known; use one of {', '.join(RANK_BY)}")
+    hand = resolve_gripper(gripper, gripper_width)
+    seed = service.settings.seed if seed is None else seed
+    clock = _Clock()
+    segmentation = segment_mesh(mesh, seed=seed)
+    clock.lap("segment")
+    excluded = {int(i) for i in exclude_object_ids}
+    with service.db.read() as session:
+        shortlists = _shortlist(service, session, segmentation, top_k, method, excluded)
+        wanted = {i for s in shortlists for i, _ in s}
+        stored = _load_sources(session, wanted)
+    # Parts deleted through another replica since the index last grew drop out of it now.
+    service.index.forget(wanted - set(stored))
+    ranked = _rank(segmentation, shortlists, stored, top_k, method, hand.max_opening)
+    matches = [
+        [_match_of(part, r, stored[r.part_id]) for r in rs]
+        for part, rs in zip(segmentation.parts, ranked, strict=True)
+    ]
+    clock.lap("match")
+    # One BVH of the query for rays and one for collisions, shared by every transfer and plan below.
+    caster, checker = RayCaster(mesh), CollisionChecker(mesh)
+    landed, attempted = _carry_over(
+        mesh, caster, segmentation, ranked, stored, gripper_width=hand.max_opening, mu=mu, method=method
+    )
+    clock.lap("transfer")
+    carried, rejected = _pose_on_query(caster, checker, hand, landed, mu, np.random.default_rng(seed))
+    clock.lap("pose")
+    # The top-up does not depend on max_grasps, so fewer asked for is a subset of more asked for.
+    planned = _top_up(
+        mesh, caster, checker, segmentation, carried, min_grasps_per_part, MIN_GRASPS_PER_RESPONSE,
+        hand, mu, seed,
+    )  # fmt: skip
+    clock.lap("plan")
+    found = _Found.concatenate([carried, planned])
+    score = found.robust_quality if rank_by == "robust_quality" else found.grasps.quality
+    found = _select(found, max_grasps, min_grasps_per_part, score)
+    valid = len(carried.grasps)
+    faithful = int(np.sum(carried.origin == TRANSFERRED))
+    return TransferOutcome(
+        segmentation, matches, found.grasps, found.query_part, found.origin, found.source_part_id,
+        found.source_grasp_id, found.turn_deg, found.shift_m, found.pose, found.robust_quality, attempted,
+        valid, faithful, *rejected, clock.total(),
+    )  # fmt: skip
+
+
+def _pose_on_query(
+    caster: RayCaster,
+    checker: CollisionChecker,
+    gripper: Gripper,
+    landed: _Found,
+    mu: float,
+    rng: np.random.Generator,
+) -> tuple[_Found, tuple[int, int]]:
+    """The landed grasps that have a collision-free pose whose jaws land on them, posed and with robust
+    quality; and (collision rejected, jaw rejected) counts."""
+    choice, ok = pose_contacts(caster, checker, gripper, landed.grasps.contacts)
+    collision = int((~choice.collision_free).sum())
+    jaw = int((choice.collision_free & ~ok).sum())
+    kept = landed.take(ok)
+    pose = choice.pose[ok]
+    robust = robust_quality(caster, gripper, pose, mu, rng)
+    return replace(kept, pose=pose, robust_quality=robust), (collision, jaw)
+
+
+def _shortlist(
+    service: Service,
+    session: Session,
+    segmentation: Segmentation,
+    top_k: int,
+    method: str,
+    excluded: set[int],
+) -> list[list[tuple[int, float]]]:
+    """Per query part, the stored (part id, volume difference) nearest by the study's metric.
+
+    gtp's ranking re-orders a shortlist SHORTLIST_FACTOR times longer than the top_k it keeps.
+    """
+    table = service.index.table(session)
+    left_out = np.isin(table.object_ids, np.array(sorted(excluded), dtype=np.int64))  # (N,) bool
+    length = top_k * SHORTLIST_FACTOR if method == "gtp" else top_k
+    shortlists: list[list[tuple[int, float]]] = []
+    for part in segmentation.parts:
+        order, distances = rank_parts(occupancy_bits(part.superquadric), table.bits, length, left_out)
+        ids = table.part_ids[order]
+        shortlists.append([(int(i), float(d)) for i, d in zip(ids, distances, strict=True)])
+    return shortlists
+
+
+def _load_sources(session: Session, part_ids: set[int]) -> dict[int, _StoredPart]:
+    """The stored parts with their grasps; a part deleted since the shortlist is simply absent."""
+    stored = {}
+    for part_id, row in repositories.get_parts_with_grasps(session, sorted(part_ids)).items():
+        grasps, grasp_ids = repositories.grasps_of(row)
+        stored[part_id] = _StoredPart(
+            repositories.superquadric_of(row),
+            grasps,
+            grasp_ids,
+            row.object_id,
+            row.object.name,
+            repositories.points_of(row),
+        )
+    return stored
+
+
+def _rank(
+    segmentation: Segmentation,
+    shortlists: list[list[tuple[int, float]]],
+    stored: dict[int, _StoredPart],
+    top_k: int,
+    method: str,
+    gripper_width: float,
+) -> list[list[_Ranked]]:
+    """Per query part, its top_k stored parts: the shortlist's order ('paper') or gtp's re-rank."""
+    ranked = []
+    for part, shortlist in zip(segmentation.parts, shortlists, strict=True):
+        present = [(i, d) for i, d in shortlist if i in stored]
+        if method != "gtp":
+            ranked.append([_Ranked(i, d, None, _rigid_fit(stored[i], gripper_width)) for i, d in present])
+            continue
+        chosen = rank_candidates(
+            part.superquadric,
+            part.points,
+            [(stored[i].superquadric, stored[i].points) for i, _ in present],
+            np.array([d for _, d in present]),
+            np.array([i for i, _ in present], dtype=np.int64),
+            top_k,
+            [_spans(stored[i].grasps) for i, _ in present],
+            gripper_width,
+        )
+        ranked.append([_Ranked(present[r.index][0], r.score, r.alignment, r.fit_share) for r in chosen])
+    return ranked
+
+
+def _spans(grasps: Grasps) -> np.ndarray:
+    """(g, 3) float c2 - c1 of each grasp."""
+    return grasps.contacts[:, 1] - grasps.contacts[:, 0]
+
+
+def _rigid_fit(source: _StoredPart, gripper_width: float) -> float:
+    return fit_share(_spans(source.grasps), np.eye(3), gripper_width)
+
+
+def _match_of(part: Part, ranked: _Ranked, source: _StoredPart) -> Match:
+    ratio = part_size(source.superquadric) / max(part_size(part.superquadric), tol.TINY)
+    return Match(
+        ranked.part_id, source.object_id, source.object_name, ranked.distance, ratio, ranked.fit_share
+    )
+
+
+def _carry_over(
+    mesh: trimesh.Trimesh,
+    caster: RayCaster,
+    segmentation: Segmentation,
+    ranked: list[list[_Ranked]],
+    stored: dict[int, _StoredPart],
+    *,
+    gripper_width: float,
+    mu: float,
+    method: str,
+) -> tuple[_Found, int]:
+    """Every matched stored part's grasps carried onto its query part: the valid ones, and how many tried."""
+    found: list[_Found] = []
+    attempted = 0
+    for part, part_ranked in zip(segmentation.parts, ranked, strict=True):
+        if part.n_faces == 0:
+            continue
+        for match in part_ranked:
+            source = stored[match.part_id]
+            if len(source.grasps) == 0:
+                continue
+            carried = transfer_grasps(
+                source.superquadric, source.grasps, part.superquadric, mesh, part.face_indices,
+                gripper_width=gripper_width, mu=mu, method=method, caster=caster,
+                source_points=source.points, target_points=part.points, alignment=match.alignment,
+            )  # fmt: skip
+            attempted += carried.attempted
+            k = len(carried.grasps)
+            if k == 0:
+                continue
+            found.append(
+                _Found(
+                    carried.grasps,
+                    np.full(k, part.index),
+                    np.where(carried.faithful, TRANSFERRED, ADAPTED),
+                    np.full(k, match.part_id),
+                    source.grasp_ids[carried.source_index],
+                    carried.turn_deg,
+                    carried.shift_m,
+                    np.full((k, 4, 4), np.nan),
+                    np.full(k, np.nan),
+                )
+            )
+    return _Found.concatenate(found), attempted
+
+
+def _top_up(
+    mesh: trimesh.Trimesh,
+    caster: RayCaster,
+    checker: CollisionChecker,
+    segmentation: Segmentation,
+    carried: _Found,
+    per_part: int,
+    wanted: int,
+    gripper: Gripper,
+    mu: float,
+    seed: int,
+) -> _Found:
+    """Robot grasps planned on each query part still short of per_part valid grasps, and on the parts by
+    area while the response would hold fewer than `wanted`; each keeps both contacts on its part."""
+    counts = np.bincount(carried.query_part, minlength=len(segmentation.parts))
+    rng = np.random.default_rng(seed)
+    planned: list[_Found] = []
+    total = int(counts.sum())
+    by_area = sorted(segmentation.parts, key=lambda p: -float(mesh.area_faces[p.face_indices].sum()))
+    for part in by_area:
+        need = max(per_part - int(counts[part.index]), wanted - total, 0)
+        if part.n_faces == 0 or need == 0:
+            continue
+        result = plan_robot_grasps(
+            mesh, need, gripper, mu, rng=rng, caster=caster, checker=checker, faces=part.face_indices
+        )
+        mine = result.grasps.take(assign_grasps(result.grasps.grasps, segmentation.face_labels) == part.index)
+        planned.append(_Found.planned(mine, part.index))
+        total += len(mine)
+    return _Found.concatenate(planned)
+
+
+def _select(found: _Found, max_grasps: int, per_part: int, score: np.ndarray) -> _Found:
+    """At most max_grasps of the found grasps, best (k,) score first (quality breaks ties), keeping each
+    part's best per_part."""
+    order = np.lexsort((-found.grasps.quality, -score))
+    rank_in_part = np.zeros(len(order), dtype=np.int64)
+    seen: dict[int, int] = {}
+    for position, row in enumerate(order):
+        part = int(found.query_part[row])
+        rank_in_part[position] = seen.get(part, 0)
+        seen[part] = rank_in_part[position] + 1
+    reserved = rank_in_part < per_part
+    # Reserved rows first (each part's best), then the rest; the response is then ordered by score.
+    chosen = np.concatenate([order[reserved], order[~reserved]])[:max_grasps]
+    return found.take(chosen[np.lexsort((-found.grasps.quality[chosen], -score[chosen]))])
