@@ -27,7 +27,7 @@ from service.problems import send_problem
 
 log = logging.getLogger("gtp.service")
 
-HEAVY_PATHS = frozenset({"/parts", "/segment", "/grasps", "/transfer", "/grasps/evaluate"})
+HEAVY_PATHS = frozenset({"/parts", "/segment", "/grasps", "/transfer", "/grasps/evaluate", "/transfer/view"})
 # How often a request waiting for a slot looks at its budget (deadline, client gone).
 WAIT_SLICE_S = 0.25
 

@@ -48,7 +48,15 @@ RankByField = Annotated[
     Literal["quality", "robust_quality"],
     Form(description="order of the returned grasps: 'quality' (v1 order) or 'robust_quality'"),
 ]
-NameField = Annotated[str, Form(min_length=1, max_length=200), NoNul]
+NameField = Annotated[
+    str,
+    Form(
+        min_length=1,
+        max_length=200,
+        description="required: the object's name; kept from the first upload when the same bytes come again",
+    ),
+    NoNul,
+]
 CategoryField = Annotated[str | None, Form(max_length=100), NoNul]
 CategoryQuery = Annotated[str | None, Query(max_length=100), NoNul]
 ObjectId = Annotated[int, Path(ge=1, le=MAX_ID, description="a stored object's id")]

@@ -20,13 +20,12 @@ from service.deps import (
     load_upload,
 )
 from service.grippers import resolve_gripper
-from service.problems import PROBLEMS
-from service.schemas import PlanOut, SegmentOut, TransferOut
+from service.schemas import PlanOut, SegmentOut, TransferMethod, TransferOut, problem_responses
 
-router = APIRouter(tags=["compute"], responses=PROBLEMS, dependencies=[HEAVY])
+router = APIRouter(tags=["compute"], responses=problem_responses(413, 415, 422, 503), dependencies=[HEAVY])
 
 
-@router.post("/segment", response_model=SegmentOut)
+@router.post("/segment", response_model=SegmentOut, summary="Cut a mesh into superquadric parts")
 def post_segment(svc: Svc, mesh: MeshField, file_format: FormatField = None) -> dict:
     """The mesh's superquadric parts and the part index of every face."""
     _, loaded = load_upload(svc, mesh, file_format)
@@ -34,7 +33,7 @@ def post_segment(svc: Svc, mesh: MeshField, file_format: FormatField = None) -> 
     return {**out, "warnings": list(loaded.warnings)}
 
 
-@router.post("/grasps", response_model=PlanOut)
+@router.post("/grasps", response_model=PlanOut, summary="Plan grasps on a whole mesh")
 def post_grasps(
     svc: Svc,
     mesh: MeshField,
@@ -52,7 +51,7 @@ def post_grasps(
     return {**views.plan_view(result, loaded.watertight, rank_by), "warnings": list(loaded.warnings)}
 
 
-@router.post("/transfer", response_model=TransferOut)
+@router.post("/transfer", response_model=TransferOut, summary="Carry stored grasps over to a new mesh")
 def post_transfer(
     svc: Svc,
     mesh: MeshField,
@@ -64,7 +63,7 @@ def post_transfer(
     rank_by: RankByField = "quality",
     exclude_object_id: ExcludedIds = None,
     method: Annotated[
-        str,
+        TransferMethod,
         Form(
             description="'gtp' (default): parts aligned by surface registration, jaws landed and "
             "re-optimised for antipodality; 'paper': the study's superquadric-frame transfer"

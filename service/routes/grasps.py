@@ -22,10 +22,9 @@ from service.deps import (
 from service.errors import InvalidInput
 from service.grippers import resolve_gripper
 from service.poses import evaluate, parse_poses
-from service.problems import PROBLEMS
-from service.schemas import EvaluateOut, ExportOut, GrippersOut
+from service.schemas import EvaluateOut, ExportOut, GrippersOut, problem_responses
 
-router = APIRouter(tags=["robot"], responses=PROBLEMS)
+router = APIRouter(tags=["robot"])
 
 PosesField = Annotated[
     UploadFile | str | None,
@@ -33,7 +32,7 @@ PosesField = Annotated[
 ]
 
 
-@router.get("/grippers", response_model=GrippersOut)
+@router.get("/grippers", response_model=GrippersOut, summary="The gripper presets")
 def get_grippers() -> dict:
     """The gripper presets with their geometry (gripper frame: z approach, x closing)."""
     return {
@@ -42,7 +41,13 @@ def get_grippers() -> dict:
     }
 
 
-@router.post("/grasps/evaluate", response_model=EvaluateOut, dependencies=[HEAVY])
+@router.post(
+    "/grasps/evaluate",
+    response_model=EvaluateOut,
+    summary="Score given gripper poses on a mesh",
+    responses=problem_responses(413, 415, 422, 503),
+    dependencies=[HEAVY],
+)
 def post_evaluate(
     svc: Svc,
     mesh: MeshField,
@@ -65,7 +70,11 @@ def post_evaluate(
 @router.get(
     "/objects/{object_id}/grasps",
     response_model=ExportOut,
-    responses={200: {"content": {"application/x-hdf5": {}}, "description": "JSON, or HDF5 (acronym)"}},
+    summary="Export a stored object's grasps",
+    responses={
+        200: {"content": {"application/x-hdf5": {}}, "description": "JSON, or HDF5 (acronym)"},
+        **problem_responses(404, 422, 503),
+    },
 )
 def get_object_grasps(
     svc: Svc,
