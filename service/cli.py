@@ -366,7 +366,7 @@ def _segment(args: argparse.Namespace) -> int:
     service = _service(_settings())  # segmenting reads no database
     try:
         loaded = _local_mesh(service, args)
-        body = segment_view(segment(service, loaded.mesh), loaded.watertight)
+        body = segment_view(segment(service, loaded.mesh), loaded)
     finally:
         service.close()
     _print_json(body, args.compact)
