@@ -521,15 +521,13 @@ def add_eval_command(subparsers: Subparsers) -> None:
     parser.add_argument("--meshes", help="a folder of meshes to evaluate instead of the demo catalog")
     parser.add_argument(
         "--out", help="output folder for report.md, results.json and the figure "
-        "(default eval-out/catalog or eval-out/meshes)"
+        "(unset: eval-out/catalog or eval-out/meshes)"
     )  # fmt: skip
-    parser.add_argument("--methods", help="comma-separated transfer methods (default: all)")
-    parser.add_argument("--objects", help="comma-separated object names to keep (default: all)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of every random step (default 0)")
-    parser.add_argument(
-        "--top-k", type=int, default=3, help="stored parts matched per query part (default 3)"
-    )
-    parser.add_argument("--grasps-per-part", type=int, default=64, help="grasps stored per part (default 64)")
+    parser.add_argument("--methods", help="comma-separated transfer methods (unset: all)")
+    parser.add_argument("--objects", help="comma-separated object names to keep (unset: all)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of every random step")
+    parser.add_argument("--top-k", type=int, default=3, help="stored parts matched per query part")
+    parser.add_argument("--grasps-per-part", type=int, default=64, help="grasps stored per part")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.set_defaults(func=run)
 
