@@ -411,8 +411,8 @@ class _Scene:
         travel = self.gripper.max_opening / 2
         for j in (0, 1):
             p.changeDynamics(
-                hand, j, lateralFriction=1.0, spinningFriction=1.0, jointLowerLimit=0.0, jointUpperLimit=travel,
-                jointDamping=0.0, physicsClientId=c,
+                hand, j, lateralFriction=1.0, spinningFriction=1.0, jointLowerLimit=0.0,
+                jointUpperLimit=travel, jointDamping=0.0, physicsClientId=c,
             )  # fmt: skip
         p.changeDynamics(hand, -1, lateralFriction=1.0, physicsClientId=c)
         # The jaws of a parallel gripper are coupled (a rack or a linkage): a gear constraint keeps both
@@ -436,8 +436,8 @@ class _Scene:
         )  # fmt: skip
         p.changeDynamics(
             obj, -1, localInertiaDiagonal=body.moments.tolist(), lateralFriction=self.mu,
-            spinningFriction=self.mu * self.test.torsion_radius, rollingFriction=0.0, linearDamping=0.0, angularDamping=0.0,
-            physicsClientId=c,
+            spinningFriction=self.mu * self.test.torsion_radius, rollingFriction=0.0, linearDamping=0.0,
+            angularDamping=0.0, physicsClientId=c,
         )  # fmt: skip
         return hand, obj, constraint
 
