@@ -61,7 +61,7 @@ _STALL_STEPS = 5
 # The object turns and slips relative to the hand; fingers meeting closer than this closed on nothing.
 _EMPTY_WIDTH = 1e-3
 # Written into the decomposition cache key, so a change of the decomposition code invalidates old files.
-_DECOMPOSITION_VERSION = 1
+_DECOMPOSITION_VERSION = 2
 
 
 class SimulationUnavailable(RuntimeError):
@@ -257,6 +257,9 @@ def _decompose(mesh: trimesh.Trimesh, test: ShakeTest, method: str, work: Path) 
             resolution=2000,
             mcts_max_depth=3,
             mcts_iterations=100,
+            # Hulls of a few hundred vertices make every contact query slow; 64 keeps the shape.
+            decimate=True,
+            max_ch_vertex=64,
             seed=0,
         )
         return [np.asarray(v, dtype=np.float64) for v, _ in parts]
