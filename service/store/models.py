@@ -1,4 +1,5 @@
-"""Tables: objects, their parts (superquadric, occupancy bits, faces, sample points), and grasps."""
+"""Tables: objects (with their cleaned mesh), their parts (superquadric, occupancy bits, faces, sample
+points), grasps, what is known of grasps (outcomes of trials) and user tags of parts and grasps."""
 
 from __future__ import annotations
 
@@ -21,7 +22,12 @@ class Base(DeclarativeBase):
 
 
 class ObjectRow(Base):
-    """A stored object: one uploaded mesh, identified by the sha256 of its bytes."""
+    """A stored object: one uploaded mesh, identified by the sha256 of its bytes.
+
+    mesh_vertices : zlib-compressed float64 bytes, (v, 3) vertices of the cleaned mesh (uploaded frame)
+    mesh_faces    : zlib-compressed int32 bytes, (f, 3) faces; the parts' face_indices index these
+    Both null for objects stored before revision 0003; deferred (loaded only when asked for).
+    """
 
     __tablename__ = "objects"
     # Ids are never reused after a delete (clients keep source_part_id / source_grasp_id).
@@ -35,6 +41,8 @@ class ObjectRow(Base):
     n_faces: Mapped[int]
     watertight: Mapped[bool]
     created_at: Mapped[datetime] = mapped_column(sa.DateTime(timezone=True), server_default=sa.func.now())
+    mesh_vertices: Mapped[bytes | None] = mapped_column(sa.LargeBinary, deferred=True)
+    mesh_faces: Mapped[bytes | None] = mapped_column(sa.LargeBinary, deferred=True)
 
     parts: Mapped[list[PartRow]] = relationship(
         back_populates="object", order_by="PartRow.index", passive_deletes=True, cascade="all, delete-orphan"
@@ -73,6 +81,9 @@ class PartRow(Base):
     grasps: Mapped[list[GraspRow]] = relationship(
         back_populates="part", order_by="GraspRow.id", passive_deletes=True, cascade="all, delete-orphan"
     )
+    tag_rows: Mapped[list[PartTagRow]] = relationship(
+        order_by="PartTagRow.tag", passive_deletes=True, cascade="all, delete-orphan"
+    )
 
 
 class GraspRow(Base):
@@ -100,3 +111,38 @@ class GraspRow(Base):
     gripper: Mapped[str | None] = mapped_column(sa.Text)
 
     part: Mapped[PartRow] = relationship(back_populates="grasps")
+    tag_rows: Mapped[list[GraspTagRow]] = relationship(
+        order_by="GraspTagRow.tag", passive_deletes=True, cascade="all, delete-orphan"
+    )
+
+
+class OutcomeRow(Base):
+    """One trial of a stored grasp: did it hold, who tried it (robot, simulation, a dataset's name)."""
+
+    __tablename__ = "outcomes"
+    __table_args__ = {"sqlite_autoincrement": True}
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    grasp_id: Mapped[int] = mapped_column(sa.ForeignKey("grasps.id", ondelete="CASCADE"), index=True)
+    success: Mapped[bool]
+    source: Mapped[str] = mapped_column(sa.String(100))
+    note: Mapped[str | None] = mapped_column(sa.Text)
+    created_at: Mapped[datetime] = mapped_column(sa.DateTime(timezone=True), server_default=sa.func.now())
+
+
+class PartTagRow(Base):
+    """A user tag of a stored part ('handle', 'pour', 'avoid'); one row per (part, tag)."""
+
+    __tablename__ = "part_tags"
+
+    part_id: Mapped[int] = mapped_column(sa.ForeignKey("parts.id", ondelete="CASCADE"), primary_key=True)
+    tag: Mapped[str] = mapped_column(sa.String(50), primary_key=True)
+
+
+class GraspTagRow(Base):
+    """A user tag of a stored grasp; one row per (grasp, tag)."""
+
+    __tablename__ = "grasp_tags"
+
+    grasp_id: Mapped[int] = mapped_column(sa.ForeignKey("grasps.id", ondelete="CASCADE"), primary_key=True)
+    tag: Mapped[str] = mapped_column(sa.String(50), primary_key=True)

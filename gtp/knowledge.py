@@ -1,0 +1,101 @@
+"""What is known of a grasp beyond its geometry: a success estimate from trials, carried through transfer.
+
+Success estimate of a stored grasp (GET /grasps/{id}): the mean of a Beta posterior over its outcomes,
+
+    prior      Beta(a0, b0),  a0 = S * m,  b0 = S * (1 - m),  S = PRIOR_STRENGTH = 2
+    m          the grasp's robust quality clipped to PRIOR_MEAN_LIMITS, or FALLBACK_PRIOR_MEAN (0.5) when it
+               has none (grasps stored before v2)
+    estimate   (a0 + successes) / (S + trials)
+
+S = 2 makes the prior worth two trials: one real outcome moves a fresh grasp's estimate by a third of
+the way to 0 or 1, ten outcomes dominate it. The clip keeps the prior a proper Beta (a0, b0 > 0).
+
+Predicted success of a grasp returned by POST /transfer: the same posterior mean, on the query,
+
+    predicted  (S * m_q + f * successes) / (S + f * trials)
+
+with m_q the grasp's robust quality on the query (clipped the same way) as the prior, and the source
+grasp's outcomes counted as evidence discounted by the fidelity weight f in [0, 1]:
+
+    f = clip(1 - max(turn_deg / FAITHFUL_TURN_DEG, shift_m / FAITHFUL_SHIFT_M), 0, 1)
+
+1 where the landed grasp is the source grasp exactly as mapped through the part alignment, falling
+linearly to 0 at the fidelity limits of gtp.transfer, and 0 for 'adapted' and 'planned' grasps (nothing
+known of the source applies to them). So a grasp whose source was never tried, or that landed far from
+it, is predicted by its robust quality on the query alone; many trials of a source it landed exactly on
+give their success rate. A discounted ("power prior") update, not a model of how transfer fails.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from gtp.transfer import FAITHFUL_SHIFT_M, FAITHFUL_TURN_DEG
+
+PRIOR_STRENGTH = 2.0
+FALLBACK_PRIOR_MEAN = 0.5
+PRIOR_MEAN_LIMITS = (0.01, 0.99)
+
+
+def prior_mean(robust_quality: np.ndarray | float) -> np.ndarray:
+    """(k,) float prior mean of success: robust quality clipped to PRIOR_MEAN_LIMITS, 0.5 where NaN."""
+    rq = np.asarray(robust_quality, dtype=np.float64)
+    return np.clip(np.where(np.isnan(rq), FALLBACK_PRIOR_MEAN, rq), *PRIOR_MEAN_LIMITS)
+
+
+def success_posterior(
+    trials: np.ndarray | int,
+    successes: np.ndarray | int,
+    robust_quality: np.ndarray | float,
+    weight: np.ndarray | float = 1.0,
+    strength: float = PRIOR_STRENGTH,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(k,) alpha and (k,) beta of the Beta posterior: prior from robust quality, outcomes times weight.
+
+    trials, successes : (k,) int outcomes, 0 <= successes <= trials
+    robust_quality    : (k,) float in [0, 1], NaN where unknown (prior mean FALLBACK_PRIOR_MEAN)
+    weight            : (k,) float in [0, 1], how much each outcome counts (the fidelity weight)
+    """
+    n = np.asarray(trials, dtype=np.float64)
+    s = np.asarray(successes, dtype=np.float64)
+    if np.any(s < 0) or np.any(s > n):
+        raise ValueError("successes must lie between 0 and trials")
+    w = np.clip(np.asarray(weight, dtype=np.float64), 0.0, 1.0)
+    m = prior_mean(robust_quality)
+    return strength * m + w * s, strength * (1.0 - m) + w * (n - s)
+
+
+def success_estimate(
+    trials: np.ndarray | int, successes: np.ndarray | int, robust_quality: np.ndarray | float
+) -> np.ndarray:
+    """(k,) float posterior mean of success of stored grasps (module docstring), in (0, 1)."""
+    alpha, beta = success_posterior(trials, successes, robust_quality)
+    return alpha / (alpha + beta)
+
+
+def fidelity_weight(turn_deg: np.ndarray, shift_m: np.ndarray, faithful: np.ndarray) -> np.ndarray:
+    """(k,) float in [0, 1]: 1 at zero turn and shift, 0 at the fidelity limits, 0 where not faithful.
+
+    turn_deg, shift_m : (k,) float fidelity of landed grasps (NaN for planned grasps: weight 0)
+    faithful          : (k,) bool the grasp carries its source's knowledge (origin 'transferred')
+    """
+    turn = np.asarray(turn_deg, dtype=np.float64) / FAITHFUL_TURN_DEG
+    shift = np.asarray(shift_m, dtype=np.float64) / FAITHFUL_SHIFT_M
+    weight = np.clip(1.0 - np.maximum(turn, shift), 0.0, 1.0)
+    return np.where(np.asarray(faithful, dtype=bool) & np.isfinite(weight), weight, 0.0)
+
+
+def predicted_success(
+    robust_quality_query: np.ndarray,
+    source_trials: np.ndarray,
+    source_successes: np.ndarray,
+    weight: np.ndarray,
+) -> np.ndarray:
+    """(k,) float in (0, 1): success predicted for grasps on the query (module docstring).
+
+    robust_quality_query : (k,) float robust quality of each grasp as posed on the query
+    source_trials, source_successes : (k,) int outcomes of each grasp's source (0 for planned grasps)
+    weight               : (k,) float fidelity weight (fidelity_weight)
+    """
+    alpha, beta = success_posterior(source_trials, source_successes, robust_quality_query, weight)
+    return alpha / (alpha + beta)
