@@ -269,6 +269,7 @@ class PoseEvaluation:
     quality        : (k,) float; robust_quality : (k,) float in [0, 1]
     valid          : (k,) bool, closed, collision-free, 0 < width <= max_opening, segment through material,
                      quality > 0 (API.md's valid, v2)
+    faces          : (k, 2) int the faces the jaws closed on (-1 where not closed)
     """
 
     pose: np.ndarray
@@ -280,6 +281,7 @@ class PoseEvaluation:
     quality: np.ndarray
     robust_quality: np.ndarray
     valid: np.ndarray
+    faces: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.closed)
@@ -293,8 +295,9 @@ class PoseError(ValueError):
     """Given poses are not rigid transforms; the message names the first bad one."""
 
 
-def _check_poses(poses: np.ndarray) -> None:
-    """Raise PoseError unless every (k, 4, 4) pose is finite, rigid and right-handed."""
+def rigid_poses(poses: np.ndarray) -> np.ndarray:
+    """(k,) bool: each (k, 4, 4) pose is finite, rigid and right-handed, its last row 0 0 0 1."""
+    poses = np.asanyarray(poses, dtype=np.float64).reshape(-1, 4, 4)
     rotation = poses[:, :3, :3]
     gram = np.einsum("kji,kjl->kil", rotation, rotation) - np.eye(3)
     bad = ~np.isfinite(poses).all(axis=(1, 2))
@@ -303,6 +306,12 @@ def _check_poses(poses: np.ndarray) -> None:
     bad |= (
         np.abs(np.nan_to_num(poses[:, 3] - [0.0, 0.0, 0.0, 1.0], nan=np.inf)).max(axis=1, initial=0.0) > 1e-9
     )
+    return ~bad
+
+
+def _check_poses(poses: np.ndarray) -> None:
+    """Raise PoseError unless every (k, 4, 4) pose is finite, rigid and right-handed."""
+    bad = ~rigid_poses(poses)
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
         raise PoseError(
@@ -354,4 +363,5 @@ def evaluate_poses(
         quality=np.where(closed, grasps.quality, 0.0),
         robust_quality=robust,
         valid=closed & collision_free & ok,
+        faces=np.where(closed[:, None], grasps.faces, -1),
     )

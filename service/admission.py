@@ -16,6 +16,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import re
 import threading
 from collections.abc import Iterator
 
@@ -28,12 +29,17 @@ from service.problems import send_problem
 log = logging.getLogger("gtp.service")
 
 HEAVY_PATHS = frozenset({"/parts", "/segment", "/grasps", "/transfer", "/grasps/evaluate"})
+# Heavy routes with an id in their path: POST /objects/{id}/grasps checks every given pose on the mesh.
+HEAVY_PATTERN = re.compile(r"/objects/\d+/grasps")
 # How often a request waiting for a slot looks at its budget (deadline, client gone).
 WAIT_SLICE_S = 0.25
 
 
 def is_heavy(scope: Scope) -> bool:
-    return scope["type"] == "http" and scope["method"] == "POST" and scope["path"].rstrip("/") in HEAVY_PATHS
+    if scope["type"] != "http" or scope["method"] != "POST":
+        return False
+    path = scope["path"].rstrip("/")
+    return path in HEAVY_PATHS or HEAVY_PATTERN.fullmatch(path) is not None
 
 
 class Admission:

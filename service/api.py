@@ -7,7 +7,7 @@ from fastapi import FastAPI
 from service.admission import Admission, HeavyRequests
 from service.limits import KeyGate, UploadLimit
 from service.problems import add_problem_handlers
-from service.routes import compute, grasps, health, store
+from service.routes import compute, grasps, health, knowledge, store
 from service.settings import Settings
 from service.usecases import Service
 
@@ -31,6 +31,6 @@ def create_app(settings: Settings | None = None, service: Service | None = None)
     app.add_middleware(UploadLimit, max_bytes=s.max_upload_bytes)
     app.add_middleware(KeyGate, key=s.api_key, protect=s.protect)
     add_problem_handlers(app)
-    for router in (health.router, store.router, compute.router, grasps.router):
+    for router in (health.router, store.router, compute.router, grasps.router, knowledge.router):
         app.include_router(router)
     return app

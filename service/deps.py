@@ -105,3 +105,17 @@ def load_upload(service: Service, upload: UploadFile, file_format: str | None) -
     """The upload's bytes and the cleaned mesh in them, or a 4xx error saying what to change."""
     data, fmt = read_upload(service, upload, file_format)
     return data, usecases.read_mesh(service, data, fmt)
+
+
+def read_file(service: Service, upload: UploadFile, what: str) -> bytes:
+    """The bytes of an uploaded file that is not a mesh, refused past the upload limit as it is read."""
+    limit = service.settings.max_upload_bytes
+    chunks, size = [], 0
+    while chunk := upload.file.read(READ_CHUNK):
+        size += len(chunk)
+        if size > limit:
+            raise PayloadTooLarge(
+                f"the {what} file is over {limit} bytes (GTP_MAX_UPLOAD_BYTES); send it in parts"
+            )
+        chunks.append(chunk)
+    return b"".join(chunks)

@@ -43,6 +43,12 @@ class NotFound(ServiceError):
     status, title, slug = 404, "Not found", "not-found"
 
 
+class Conflict(ServiceError):
+    """Well formed, but the stored data cannot take it (an object stored without its mesh)."""
+
+    status, title, slug = 409, "Conflict", "conflict"
+
+
 class Unauthorized(ServiceError):
     status, title, slug = 401, "Unauthorized", "unauthorized"
 

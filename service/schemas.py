@@ -49,6 +49,7 @@ class StoredGraspOut(GraspOut):
     gripper: GripperLabel = Field(
         None, description="v2: the gripper the grasp was planned for: a preset name or its JSON object"
     )
+    tags: list[str] = Field(default_factory=list, description="v2: user tags of the grasp")
 
 
 class ObjectOut(BaseModel):
@@ -88,6 +89,7 @@ class PartOut(ObjectPartOut):
 
 class PartDetailOut(PartOut):
     grasps: list[StoredGraspOut]
+    tags: list[str] = Field(default_factory=list, description="v2: user tags of the part")
 
 
 class SegmentPartOut(BaseModel):
@@ -204,6 +206,11 @@ class TransferPartOut(SegmentPartOut):
     matches: list[MatchOut]
 
 
+class OutcomeCounts(BaseModel):
+    trials: int
+    successes: int
+
+
 class FidelityOut(BaseModel):
     turn_deg: float = Field(
         description="angle between the landed jaw axis and the source grasp's axis mapped through the "
@@ -224,6 +231,20 @@ class TransferGraspOut(GraspOut):
     fidelity: FidelityOut | None = Field(
         description="how far the grasp moved from its source; null if planned"
     )
+    source_outcomes: OutcomeCounts | None = Field(
+        None, description="v2: trials of the source grasp and how many held; null if planned"
+    )
+    predicted_success: float | None = Field(
+        None,
+        description="v2: predicted probability the grasp holds, in [0, 1]: its robust quality on the query "
+        "as a Beta prior of strength 2, updated by the source's outcomes weighted by fidelity (1 when it "
+        "landed exactly as mapped, 0 at 10 degrees or 1 cm, 0 for adapted and planned grasps)",
+    )
+    tags: list[str] = Field(
+        default_factory=list,
+        description="v2: the source grasp's tags and its part's ('adapted' grasps: the part's only)",
+    )
+    source_category: str | None = Field(None, description="v2: the category of the source object")
 
 
 class TransferStats(PlanStats):
@@ -232,6 +253,17 @@ class TransferStats(PlanStats):
     collision_rejected: int = Field(description="landed grasps with no collision-free pose on the query")
     jaw_rejected: int = Field(
         description="landed grasps whose jaws, closed along the free pose, meet other material first"
+    )
+    rank_by: str | None = Field(
+        None,
+        description="v2: what ordered the grasps (predicted_success by default once sources have outcomes)",
+    )
+    source_categories: dict[str, int] = Field(
+        default_factory=dict,
+        description="v2: returned carried-over grasps per source object category ('' for none)",
+    )
+    best_source_category: str | None = Field(
+        None, description="v2: the source category of the first returned grasp; null if it was planned"
     )
 
 
@@ -258,3 +290,41 @@ class Problem(BaseModel):
     title: str
     status: int
     detail: str
+
+
+# ---- grasp knowledge (v2) -------------------------------------------------------------------------
+class GraspDetailOut(StoredGraspOut):
+    part_id: int
+    object_id: int
+    outcomes: OutcomeCounts
+    success_estimate: float = Field(
+        description="posterior mean of success: Beta prior of strength 2 with mean the robust quality "
+        "(0.5 when unknown), updated by the outcomes"
+    )
+
+
+class OutcomeIn(BaseModel):
+    success: bool = Field(strict=True, description="the grasp held")
+    source: str = Field(min_length=1, max_length=100, description="'robot', 'simulation', a dataset's name")
+    note: str | None = Field(None, max_length=2000)
+
+
+class TagsIn(BaseModel):
+    tags: list[str] = Field(max_length=32, description="words such as 'handle', 'pour', 'avoid'")
+
+
+class TagsOut(BaseModel):
+    tags: list[str]
+
+
+class RefusedOut(BaseModel):
+    index: int
+    reason: str
+
+
+class ImportOut(BaseModel):
+    grasp_ids: list[int | None] = Field(description="per given grasp, in order: its id, null if refused")
+    stored: int = Field(description="grasps newly stored")
+    existing: int = Field(description="given poses equal to a stored grasp of the object (labels added)")
+    outcomes: int = Field(description="labels recorded as outcomes")
+    refused: list[RefusedOut]

@@ -204,6 +204,8 @@ def _compute_and_store(
                 n_faces=len(mesh.faces),
                 watertight=loaded.watertight,
                 parts=new_parts,
+                vertices=mesh.vertices,
+                faces=mesh.faces,
             )
     except IntegrityError:
         # Postgres: a concurrent request stored the same bytes first; its object is the answer.

@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 
 from service.store import repositories
-from service.store.models import ObjectRow, PartRow
+from service.store.models import GraspRow, ObjectRow, PartRow
 from service.transfer import ORIGINS, PLANNED, TransferOutcome
 
 
@@ -72,24 +72,51 @@ def part_view(row: PartRow) -> dict[str, Any]:
     return {**object_part_view(row), "object_id": row.object_id}
 
 
+def stored_grasp_view(g: GraspRow) -> dict[str, Any]:
+    """A stored grasp row with its v2 fields and tags (when loaded)."""
+    pose = None if g.pose is None else np.reshape(g.pose, (4, 4))
+    return {
+        "id": g.id,
+        "contacts": np.reshape(g.contacts, (2, 3)).tolist(),
+        "normals": np.reshape(g.normals, (2, 3)).tolist(),
+        "width": g.width,
+        "quality": g.quality,
+        "pose": None if pose is None else pose.tolist(),
+        "approach": None if pose is None else pose[:3, 2].tolist(),
+        "collision_free": None if pose is None else True,
+        "robust_quality": g.robust_quality,
+        "clearance": g.clearance,
+        "gripper": gripper_view(g.gripper),
+        "tags": repositories.tags_of(g),
+    }
+
+
 def part_detail_view(row: PartRow) -> dict[str, Any]:
-    grasps = [
-        {
-            "id": g.id,
-            "contacts": np.reshape(g.contacts, (2, 3)).tolist(),
-            "normals": np.reshape(g.normals, (2, 3)).tolist(),
-            "width": g.width,
-            "quality": g.quality,
-            "pose": None if g.pose is None else np.reshape(g.pose, (4, 4)).tolist(),
-            "approach": None if g.pose is None else np.reshape(g.pose, (4, 4))[:3, 2].tolist(),
-            "collision_free": None if g.pose is None else True,
-            "robust_quality": g.robust_quality,
-            "clearance": g.clearance,
-            "gripper": gripper_view(g.gripper),
-        }
-        for g in row.grasps
-    ]
-    return {**part_view(row), "grasps": grasps}
+    grasps = [stored_grasp_view(g) for g in row.grasps]
+    return {**part_view(row), "grasps": grasps, "tags": repositories.tags_of(row)}
+
+
+def grasp_detail_view(known: Any) -> dict[str, Any]:
+    """GET /grasps/{id}: a service.knowledge.GraspKnowledge."""
+    return {
+        **stored_grasp_view(known.row),
+        "part_id": known.row.part_id,
+        "object_id": known.object_id,
+        "outcomes": {"trials": known.trials, "successes": known.successes},
+        "success_estimate": known.estimate,
+        "tags": known.tags,
+    }
+
+
+def import_view(result: Any) -> dict[str, Any]:
+    """POST /objects/{id}/grasps: a service.knowledge.ImportResult."""
+    return {
+        "grasp_ids": result.grasp_ids,
+        "stored": result.stored,
+        "existing": result.existing,
+        "outcomes": result.outcomes,
+        "refused": [{"index": i, "reason": r} for i, r in result.refused],
+    }
 
 
 def segment_view(segmentation: Any, watertight: bool) -> dict[str, Any]:

@@ -2,16 +2,21 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import zlib
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 import sqlalchemy as sa
+from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session, defer, selectinload
 
 from gtp.grasps import Grasps
 from gtp.superquadric import Superquadric
-from service.store.models import GraspRow, ObjectRow, PartRow
+from service.store.models import GraspRow, GraspTagRow, ObjectRow, OutcomeRow, PartRow, PartTagRow
+
+# Ids per IN (...) list: well under SQLite's bound-parameter limit, however old the SQLite.
+_IN_CHUNK = 500
 
 
 @dataclass(frozen=True)
@@ -83,11 +88,19 @@ def insert_object(
     n_faces: int,
     watertight: bool,
     parts: Sequence[NewPart],
+    vertices: np.ndarray | None = None,
+    faces: np.ndarray | None = None,
 ) -> ObjectRow:
-    """The new object row with its parts and grasps, flushed (ids assigned) but not committed."""
+    """The new object row with its parts and grasps, flushed (ids assigned) but not committed.
+
+    vertices (v, 3) float and faces (f, 3) int: the cleaned mesh the parts index, stored compressed.
+    """
     row = ObjectRow(
         name=name, category=category, sha256=sha256, format=format, n_faces=n_faces, watertight=watertight
     )
+    if vertices is not None and faces is not None:
+        row.mesh_vertices = _pack(np.asarray(vertices, dtype=np.float64))
+        row.mesh_faces = _pack(np.asarray(faces, dtype=np.int32))
     for part in parts:
         sq = part.superquadric
         row.parts.append(
@@ -121,19 +134,31 @@ def insert_object(
 
 def _grasp_rows(part: NewPart, part_id: int) -> list[dict]:
     """The grasps table rows of a new part's grasps."""
-    g, k = part.grasps, len(part.grasps)
+    rows = _grasp_columns(part.grasps, part.pose, part.robust_quality, part.clearance, part.gripper)
+    return [{"part_id": part_id, **row} for row in rows]
+
+
+def _grasp_columns(
+    g: Grasps,
+    pose: np.ndarray | None,
+    robust_quality: np.ndarray | None,
+    clearance: np.ndarray | None,
+    gripper: str | None,
+) -> list[dict]:
+    """The grasps table columns (all but part_id) of k grasps, one dict per grasp."""
+    k = len(g)
     columns: dict[str, list] = {
         "contacts": g.contacts.reshape(-1, 6).tolist(),
         "normals": g.normals.reshape(-1, 6).tolist(),
         "faces": g.faces.reshape(-1, 2).tolist(),
         "width": g.width.tolist(),
         "quality": g.quality.tolist(),
-        "pose": [None] * k if part.pose is None else part.pose.reshape(-1, 16).tolist(),
-        "robust_quality": [None] * k if part.robust_quality is None else part.robust_quality.tolist(),
-        "clearance": [None] * k if part.clearance is None else part.clearance.tolist(),
-        "gripper": [part.gripper] * k,
+        "pose": [None] * k if pose is None else pose.reshape(-1, 16).tolist(),
+        "robust_quality": [None] * k if robust_quality is None else robust_quality.tolist(),
+        "clearance": [None] * k if clearance is None else clearance.tolist(),
+        "gripper": [gripper] * k,
     }
-    return [{"part_id": part_id, **{name: values[i] for name, values in columns.items()}} for i in range(k)]
+    return [{name: values[i] for name, values in columns.items()} for i in range(k)]
 
 
 def list_objects(session: Session, *, limit: int, offset: int) -> list[ObjectRow]:
@@ -159,6 +184,23 @@ def count_rows(session: Session) -> tuple[int, int]:
     return int(n_objects), int(n_parts)
 
 
+def object_mesh(session: Session, object_id: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """(v, 3) float vertices and (f, 3) int faces of the stored object's cleaned mesh; None when the object
+    was stored before its mesh was kept (or does not exist)."""
+    row = session.execute(
+        sa.select(ObjectRow.mesh_vertices, ObjectRow.mesh_faces).where(ObjectRow.id == object_id)
+    ).one_or_none()
+    if row is None or row.mesh_vertices is None or row.mesh_faces is None:
+        return None
+    vertices = np.frombuffer(zlib.decompress(row.mesh_vertices), dtype=np.float64).reshape(-1, 3)
+    faces = np.frombuffer(zlib.decompress(row.mesh_faces), dtype=np.int32).reshape(-1, 3)
+    return vertices.copy(), faces.astype(np.int64)
+
+
+def _pack(array: np.ndarray) -> bytes:
+    return zlib.compress(np.ascontiguousarray(array).tobytes(), 6)
+
+
 # ---- parts --------------------------------------------------------------------------------------
 def list_parts(session: Session, *, limit: int, offset: int, category: str | None) -> list[PartRow]:
     query = sa.select(PartRow).options(*_blobs_deferred()).order_by(PartRow.id)
@@ -171,9 +213,24 @@ def get_part(session: Session, part_id: int) -> PartRow | None:
     query = (
         sa.select(PartRow)
         .where(PartRow.id == part_id)
-        .options(*_blobs_deferred(), selectinload(PartRow.grasps))
+        .options(
+            *_blobs_deferred(),
+            selectinload(PartRow.grasps).selectinload(GraspRow.tag_rows),
+            selectinload(PartRow.tag_rows),
+        )
     )
     return session.scalars(query).one_or_none()
+
+
+def get_parts_of_object(session: Session, object_id: int) -> list[PartRow]:
+    """The object's parts by index, with their face indices (no grasps)."""
+    query = (
+        sa.select(PartRow)
+        .where(PartRow.object_id == object_id)
+        .options(defer(PartRow.points), defer(PartRow.occupancy))
+        .order_by(PartRow.index)
+    )
+    return list(session.scalars(query))
 
 
 def get_parts_with_grasps(session: Session, part_ids: Sequence[int]) -> dict[int, PartRow]:
@@ -183,7 +240,11 @@ def get_parts_with_grasps(session: Session, part_ids: Sequence[int]) -> dict[int
     query = (
         sa.select(PartRow)
         .where(PartRow.id.in_([int(i) for i in part_ids]))
-        .options(selectinload(PartRow.grasps), selectinload(PartRow.object))
+        .options(
+            selectinload(PartRow.grasps).selectinload(GraspRow.tag_rows),
+            selectinload(PartRow.object),
+            selectinload(PartRow.tag_rows),
+        )
     )
     return {row.id: row for row in session.scalars(query)}
 
@@ -213,6 +274,141 @@ def load_occupancy(
         object_ids=np.array([r.object_id for r in rows], dtype=np.int64),
         bits=bits,
     )
+
+
+# ---- grasps and what is known of them ------------------------------------------------------------
+def get_grasp(session: Session, grasp_id: int) -> GraspRow | None:
+    """One stored grasp with its tags and its part (for the object id)."""
+    query = (
+        sa.select(GraspRow)
+        .where(GraspRow.id == grasp_id)
+        .options(selectinload(GraspRow.tag_rows), selectinload(GraspRow.part).options(*_blobs_deferred()))
+    )
+    return session.scalars(query).one_or_none()
+
+
+def add_grasps(
+    session: Session,
+    part_ids: Sequence[int],
+    grasps: Grasps,
+    pose: np.ndarray,
+    robust_quality: np.ndarray,
+    gripper: str | None,
+) -> list[int]:
+    """Ids of k new grasps, in order: (k,) part ids, k Grasps, (k, 4, 4) poses, (k,) robust quality.
+
+    Each part's n_grasps grows by the grasps added to it.
+    """
+    k = len(part_ids)
+    if k == 0:
+        return []
+    columns = _grasp_columns(grasps, pose, robust_quality, None, gripper)
+    rows = [{"part_id": int(p), **c} for p, c in zip(part_ids, columns, strict=True)]
+    ids = session.scalars(sa.insert(GraspRow).returning(GraspRow.id, sort_by_parameter_order=True), rows)
+    added = np.bincount(np.asarray(part_ids, dtype=np.int64))
+    for part_id in np.flatnonzero(added):
+        session.execute(
+            sa.update(PartRow)
+            .where(PartRow.id == int(part_id))
+            .values(n_grasps=PartRow.n_grasps + int(added[part_id]))
+        )
+    return [int(i) for i in ids]
+
+
+def add_outcomes(
+    session: Session,
+    grasp_ids: Sequence[int],
+    successes: Sequence[bool],
+    source: str,
+    note: str | None = None,
+) -> int:
+    """How many outcomes were added: one trial of each grasp id (repeats allowed), all from one source."""
+    if len(grasp_ids) != len(successes):
+        raise ValueError(f"{len(grasp_ids)} grasp ids but {len(successes)} successes; give one per grasp")
+    rows = [
+        {"grasp_id": int(g), "success": bool(s), "source": source, "note": note}
+        for g, s in zip(grasp_ids, successes, strict=True)
+    ]
+    if rows:
+        session.execute(sa.insert(OutcomeRow), rows)
+    return len(rows)
+
+
+def outcome_counts(session: Session, grasp_ids: Iterable[int]) -> dict[int, tuple[int, int]]:
+    """(trials, successes) per grasp id asked for; grasps never tried are absent."""
+    counts: dict[int, tuple[int, int]] = {}
+    for chunk in _chunks(grasp_ids):
+        query = (
+            sa.select(
+                OutcomeRow.grasp_id,
+                sa.func.count(),
+                sa.func.sum(sa.case((OutcomeRow.success, 1), else_=0)),
+            )
+            .where(OutcomeRow.grasp_id.in_(chunk))
+            .group_by(OutcomeRow.grasp_id)
+        )
+        for grasp_id, trials, successes in session.execute(query):
+            counts[int(grasp_id)] = (int(trials), int(successes or 0))
+    return counts
+
+
+def grasp_exists(session: Session, grasp_id: int) -> bool:
+    return session.scalar(sa.select(GraspRow.id).where(GraspRow.id == grasp_id)) is not None
+
+
+# ---- tags ---------------------------------------------------------------------------------------
+def tag_part(session: Session, part_id: int, tags: Sequence[str], *, replace: bool) -> list[str] | None:
+    """The part's tags after adding (or, with replace, setting) these; None when there is no such part."""
+    if session.scalar(sa.select(PartRow.id).where(PartRow.id == part_id)) is None:
+        return None
+    return _tag(session, PartTagRow, PartTagRow.part_id, "part_id", part_id, tags, replace)
+
+
+def tag_grasp(session: Session, grasp_id: int, tags: Sequence[str], *, replace: bool) -> list[str] | None:
+    """The grasp's tags after adding (or, with replace, setting) these; None when there is no such grasp."""
+    if not grasp_exists(session, grasp_id):
+        return None
+    return _tag(session, GraspTagRow, GraspTagRow.grasp_id, "grasp_id", grasp_id, tags, replace)
+
+
+def _tag(
+    session: Session,
+    table: type[PartTagRow] | type[GraspTagRow],
+    key: sa.ColumnElement[int],
+    name: str,
+    row_id: int,
+    tags: Sequence[str],
+    replace: bool,
+) -> list[str]:
+    """The row's tags, sorted, after the write; a repeated tag (even a concurrent one) is kept once."""
+    if replace:
+        session.execute(sa.delete(table).where(key == row_id))
+    if tags:
+        insert = postgresql.insert if session.get_bind().dialect.name == "postgresql" else sqlite.insert
+        rows = [{name: row_id, "tag": t} for t in sorted(set(tags))]
+        session.execute(insert(table).on_conflict_do_nothing(), rows)
+    return list(session.scalars(sa.select(table.tag).where(key == row_id).order_by(table.tag)))
+
+
+def tags_of_grasps(session: Session, grasp_ids: Iterable[int]) -> dict[int, frozenset[str]]:
+    """The tags of each grasp asked for; untagged grasps are absent."""
+    found: dict[int, set[str]] = {}
+    for chunk in _chunks(grasp_ids):
+        query = sa.select(GraspTagRow.grasp_id, GraspTagRow.tag).where(GraspTagRow.grasp_id.in_(chunk))
+        for grasp_id, tag in session.execute(query):
+            found.setdefault(int(grasp_id), set()).add(tag)
+    return {k: frozenset(v) for k, v in found.items()}
+
+
+def tags_of(row: PartRow | GraspRow) -> list[str]:
+    """A loaded part's or grasp's tags, sorted."""
+    return [t.tag for t in row.tag_rows]
+
+
+def _chunks(ids: Iterable[int]) -> Iterator[list[int]]:
+    unique = sorted({int(i) for i in ids})
+    for start in range(0, len(unique), _IN_CHUNK):
+        yield unique[start : start + _IN_CHUNK]
 
 
 # ---- rows to values -----------------------------------------------------------------------------
