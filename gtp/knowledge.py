@@ -32,6 +32,8 @@ import numpy as np
 
 from gtp.transfer import FAITHFUL_SHIFT_M, FAITHFUL_TURN_DEG
 
+# A tag of stored parts and grasps that transfer takes no grasps from.
+AVOID_TAG = "avoid"
 PRIOR_STRENGTH = 2.0
 FALLBACK_PRIOR_MEAN = 0.5
 PRIOR_MEAN_LIMITS = (0.01, 0.99)

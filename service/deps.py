@@ -48,6 +48,21 @@ RankByField = Annotated[
     Literal["quality", "robust_quality"],
     Form(description="order of the returned grasps: 'quality' (v1 order) or 'robust_quality'"),
 ]
+TransferRankByField = Annotated[
+    Literal["quality", "robust_quality", "predicted_success"] | None,
+    Form(
+        description="order of the returned grasps: 'quality' (v1 order), 'robust_quality' or "
+        "'predicted_success'; default predicted_success once some source grasp has outcomes, else quality"
+    ),
+]
+TaskField = Annotated[
+    str | None,
+    Form(
+        max_length=50,
+        description="keep only grasps whose source grasp or part carries this tag; no planned top-up",
+    ),
+    NoNul,
+]
 NameField = Annotated[str, Form(min_length=1, max_length=200), NoNul]
 CategoryField = Annotated[str | None, Form(max_length=100), NoNul]
 CategoryQuery = Annotated[str | None, Query(max_length=100), NoNul]

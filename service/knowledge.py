@@ -28,8 +28,6 @@ from service.usecases import Service
 # Tags are stored lower-case and stripped: 'Handle ' and 'handle' are one tag.
 MAX_TAGS = 32
 MAX_TAG_LENGTH = 50
-# Source parts (and source grasps) tagged AVOID give no grasps in transfer.
-AVOID = "avoid"
 HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
 FLEX_LABEL = "grasps/qualities/flex/object_in_gripper"
 # A given pose equal to a stored grasp's pose of the same object and gripper (to this many decimals, in

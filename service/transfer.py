@@ -3,6 +3,14 @@
 Read top to bottom: segment the query, shortlist and rank stored parts per query part, carry their
 grasps over, top up parts that got too few with grasps planned on them, and choose what to return.
 `gtp eval` calls `transfer_mesh` on the same code path as POST /transfer.
+
+Knowledge carried (gtp.knowledge): every returned grasp reports its source grasp's outcomes, a
+predicted success (robust quality on the query updated by the source's outcomes weighted by fidelity),
+its tags (source grasp's and source part's for 'transferred' grasps; the source part's only for
+'adapted' ones, which landed too far from their source grasp for its tags to hold; none when planned)
+and the source object's category. Source parts tagged 'avoid' give no grasps, nor do source grasps
+tagged 'avoid'. With a `task`, only grasps carrying that tag are returned and no planned top-up is made
+(planned grasps carry no tags), so the response can hold fewer grasps than asked for, or none.
 """
 
 from __future__ import annotations
@@ -18,6 +26,7 @@ from sqlalchemy.orm import Session
 from gtp import tol
 from gtp.grasps import DEFAULT_MU, Grasps, assign_grasps
 from gtp.gripper import Gripper
+from gtp.knowledge import AVOID_TAG, fidelity_weight, predicted_success
 from gtp.poses import CollisionChecker
 from gtp.ranking import SHORTLIST_FACTOR, fit_share, rank_candidates
 from gtp.rays import RayCaster
@@ -27,7 +36,7 @@ from gtp.robust import robust_quality
 from gtp.segmentation import Part, Segmentation, segment_mesh
 from gtp.similarity import occupancy_bits, part_size, rank_parts
 from gtp.superquadric import Superquadric
-from gtp.transfer import METHODS, transfer_grasps
+from gtp.transfer import METHODS, TransferResult, transfer_grasps
 from service.errors import InvalidInput
 from service.grippers import resolve_gripper
 from service.store import repositories
@@ -47,8 +56,10 @@ TRANSFERRED, ADAPTED, PLANNED = range(3)
 # query part, or fewer than POOR_FIT of its grasps fit the gripper once mapped onto it.
 SIZE_MISMATCH = 2.0
 POOR_FIT = 0.5
-# What orders the returned grasps (form field rank_by); quality breaks ties.
-RANK_BY = ("quality", "robust_quality")
+# What orders the returned grasps (form field rank_by); quality breaks ties. Without rank_by:
+# predicted_success when any grasp carried over (before the choice of what to return) has a source
+# with outcomes, else quality (the v1 order).
+RANK_BY = ("quality", "robust_quality", "predicted_success")
 
 
 @dataclass(frozen=True)
@@ -66,11 +77,12 @@ class Match:
     distance: float
     size_ratio: float
     fit_share: float
+    avoided: bool = False
 
     @property
     def note(self) -> str | None:
-        """A sentence when the stored part is a poor fit for the query part or the gripper."""
-        notes = []
+        """A sentence when the stored part is a poor fit for the query part or the gripper, or avoided."""
+        notes = ["the stored part is tagged 'avoid': it gives no grasps"] if self.avoided else []
         if self.size_ratio > SIZE_MISMATCH or self.size_ratio < 1.0 / SIZE_MISMATCH:
             notes.append(f"the stored part is {self.size_ratio:.2g} times the query part's size")
         if self.fit_share < POOR_FIT:
@@ -94,6 +106,10 @@ class TransferOutcome:
     turn_deg, shift_m : (k,) float fidelity against the source grasp as mapped, NaN for planned grasps
     pose            : (k, 4, 4) float collision-free mesh_from_gripper pose of each grasp for the gripper
     robust_quality  : (k,) float in [0, 1]
+    source_trials, source_successes : (k,) int outcomes of each grasp's source (0 for planned grasps)
+    predicted_success : (k,) float in [0, 1] (gtp.knowledge.predicted_success)
+    tags            : (k,) object, a frozenset of tags per grasp; source_category : (k,) object, str or None
+    rank_by         : what ordered the grasps
     attempted       : stored grasps carried over; valid: those that came out valid with a collision-free
                       pose whose jaws land on them; faithful: those valid within the fidelity limits
     collision_rejected : landed grasps with no collision-free pose on the query; jaw_rejected: those
@@ -117,6 +133,12 @@ class TransferOutcome:
     collision_rejected: int
     jaw_rejected: int
     timing_ms: dict[str, float] = field(default_factory=dict)
+    source_trials: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    source_successes: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    predicted_success: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    tags: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=object))
+    source_category: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=object))
+    rank_by: str = "quality"
 
     @property
     def transferred(self) -> np.ndarray:
@@ -126,12 +148,20 @@ class TransferOutcome:
 
 @dataclass(frozen=True)
 class _StoredPart:
+    """A stored part with its g grasps: (g,) int ids, (g,) int trials and successes, g frozensets of
+    tags; the part's own tags and its object's category."""
+
     superquadric: Superquadric
     grasps: Grasps
     grasp_ids: np.ndarray
     object_id: int
     object_name: str
     points: np.ndarray
+    category: str | None = None
+    tags: frozenset[str] = frozenset()
+    grasp_tags: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=object))
+    trials: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    successes: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
 
 @dataclass(frozen=True)
@@ -144,8 +174,8 @@ class _Ranked:
 
 @dataclass(frozen=True)
 class _Found:
-    """A batch of k returned grasps with where each came from; pose (k, 4, 4) and robust_quality (k,)
-    are NaN until the grasps are posed on the query."""
+    """A batch of k returned grasps with where each came from and what is known of its source; pose
+    (k, 4, 4), robust_quality (k,) and predicted (k,) are NaN until the grasps are posed on the query."""
 
     grasps: Grasps
     query_part: np.ndarray
@@ -156,25 +186,27 @@ class _Found:
     shift_m: np.ndarray
     pose: np.ndarray
     robust_quality: np.ndarray
+    source_trials: np.ndarray
+    source_successes: np.ndarray
+    tags: np.ndarray
+    source_category: np.ndarray
+    predicted: np.ndarray
 
     @classmethod
     def planned(cls, robot: RobotGrasps, part: int) -> _Found:
         k = len(robot)
         none = np.full(k, -1, dtype=np.int64)
         nan = np.full(k, np.nan)
+        zero = np.zeros(k, dtype=np.int64)
         return cls(
             robot.grasps, np.full(k, part), np.full(k, PLANNED), none, none, nan, nan, robot.pose,
-            robot.robust_quality,
+            robot.robust_quality, zero, zero, _objects(k, frozenset()), _objects(k, None), nan,
         )  # fmt: skip
 
     @classmethod
     def concatenate(cls, items: list[_Found]) -> _Found:
         if not items:
-            empty = np.zeros(0, dtype=np.int64)
-            return cls(
-                Grasps.empty(), empty, empty, empty, empty, np.zeros(0), np.zeros(0), np.zeros((0, 4, 4)),
-                np.zeros(0),
-            )  # fmt: skip
+            return cls.planned(RobotGrasps(Grasps.empty(), np.zeros((0, 4, 4)), np.zeros(0), np.zeros(0)), 0)
         return cls(
             Grasps.concatenate([f.grasps for f in items]),
             *(np.concatenate([getattr(f, name) for f in items]) for name in _FOUND_ARRAYS),
@@ -186,8 +218,16 @@ class _Found:
 
 _FOUND_ARRAYS = (
     "query_part", "origin", "source_part_id", "source_grasp_id", "turn_deg", "shift_m", "pose",
-    "robust_quality",
+    "robust_quality", "source_trials", "source_successes", "tags", "source_category", "predicted",
 )  # fmt: skip
+
+
+def _objects(k: int, value: object) -> np.ndarray:
+    """(k,) object array holding value in every row."""
+    out = np.empty(k, dtype=object)
+    for i in range(k):
+        out[i] = value
+    return out
 
 
 class _Clock:
@@ -219,7 +259,8 @@ def transfer_mesh(
     method: str = DEFAULT_METHOD,
     seed: int | None = None,
     min_grasps_per_part: int = MIN_GRASPS_PER_PART,
-    rank_by: str = "quality",
+    rank_by: str | None = None,
+    task: str | None = None,
 ) -> TransferOutcome:
     """Grasps for the mesh from the stored parts most similar to each of its parts, posed for the gripper.
 
@@ -229,10 +270,12 @@ def transfer_mesh(
     grasps planned directly on it, as is the response when it would hold fewer than
     min(max_grasps, MIN_GRASPS_PER_RESPONSE); planned grasps count in neither attempted nor valid.
     gripper: Gripper, preset name or JSON text (default robotiq-2f85); gripper_width overrides its opening.
+    rank_by: one of RANK_BY, or None for predicted_success once sources have outcomes, else quality.
+    task: keep only grasps carrying this tag, and plan no top-up (module docstring).
     """
     if method not in METHODS:
         raise InvalidInput(f"method {method!r} is not known; use one of {', '.join(METHODS)}")
-    if rank_by not in RANK_BY:
+    if rank_by is not None and rank_by not in RANK_BY:
         raise InvalidInput(f"rank_by {rank_by!r} is not known; use one of {', '.join(RANK_BY)}")
     hand = resolve_gripper(gripper, gripper_width)
     seed = service.settings.seed if seed is None else seed
@@ -261,21 +304,44 @@ def transfer_mesh(
     carried, rejected = _pose_on_query(caster, checker, hand, landed, mu, np.random.default_rng(seed))
     clock.lap("pose")
     # The top-up does not depend on max_grasps, so fewer asked for is a subset of more asked for.
-    planned = _top_up(
-        mesh, caster, checker, segmentation, carried, min_grasps_per_part, MIN_GRASPS_PER_RESPONSE,
-        hand, mu, seed,
-    )  # fmt: skip
+    planned = _Found.concatenate([])
+    if task is None:
+        planned = _top_up(
+            mesh, caster, checker, segmentation, carried, min_grasps_per_part, MIN_GRASPS_PER_RESPONSE,
+            hand, mu, seed,
+        )  # fmt: skip
     clock.lap("plan")
-    found = _Found.concatenate([carried, planned])
-    score = found.robust_quality if rank_by == "robust_quality" else found.grasps.quality
-    found = _select(found, max_grasps, min_grasps_per_part, score)
+    if rank_by is None:
+        rank_by = "predicted_success" if bool(np.any(carried.source_trials > 0)) else "quality"
+    found = _with_prediction(_Found.concatenate([carried, planned]))
+    if task is not None:
+        found = found.take(np.array([task in t for t in found.tags], dtype=bool))
+    found = _select(found, max_grasps, min_grasps_per_part, _score(found, rank_by))
     valid = len(carried.grasps)
     faithful = int(np.sum(carried.origin == TRANSFERRED))
     return TransferOutcome(
         segmentation, matches, found.grasps, found.query_part, found.origin, found.source_part_id,
         found.source_grasp_id, found.turn_deg, found.shift_m, found.pose, found.robust_quality, attempted,
-        valid, faithful, *rejected, clock.total(),
+        valid, faithful, *rejected, clock.total(), found.source_trials, found.source_successes,
+        found.predicted, found.tags, found.source_category, rank_by,
     )  # fmt: skip
+
+
+def _with_prediction(found: _Found) -> _Found:
+    """The posed grasps with their predicted success (gtp.knowledge): 'adapted' and planned grasps get
+    fidelity weight 0, so their prediction rests on their robust quality on the query alone."""
+    weight = fidelity_weight(found.turn_deg, found.shift_m, found.origin == TRANSFERRED)
+    predicted = predicted_success(found.robust_quality, found.source_trials, found.source_successes, weight)
+    return replace(found, predicted=predicted)
+
+
+def _score(found: _Found, rank_by: str) -> np.ndarray:
+    """(k,) float the grasps are ordered by (quality breaks ties)."""
+    if rank_by == "robust_quality":
+        return found.robust_quality
+    if rank_by == "predicted_success":
+        return found.predicted
+    return found.grasps.quality
 
 
 def _pose_on_query(
@@ -322,9 +388,15 @@ def _shortlist(
 
 def _load_sources(session: Session, part_ids: set[int]) -> dict[int, _StoredPart]:
     """The stored parts with their grasps; a part deleted since the shortlist is simply absent."""
+    rows = repositories.get_parts_with_grasps(session, sorted(part_ids))
+    counts = repositories.outcome_counts(session, [g.id for row in rows.values() for g in row.grasps])
     stored = {}
-    for part_id, row in repositories.get_parts_with_grasps(session, sorted(part_ids)).items():
+    for part_id, row in rows.items():
         grasps, grasp_ids = repositories.grasps_of(row)
+        tried = np.array([counts.get(int(i), (0, 0)) for i in grasp_ids], dtype=np.int64).reshape(-1, 2)
+        grasp_tags = np.empty(len(grasp_ids), dtype=object)
+        for i, g in enumerate(row.grasps):
+            grasp_tags[i] = frozenset(repositories.tags_of(g))
         stored[part_id] = _StoredPart(
             repositories.superquadric_of(row),
             grasps,
@@ -332,6 +404,11 @@ def _load_sources(session: Session, part_ids: set[int]) -> dict[int, _StoredPart
             row.object_id,
             row.object.name,
             repositories.points_of(row),
+            row.object.category,
+            frozenset(repositories.tags_of(row)),
+            grasp_tags,
+            tried[:, 0],
+            tried[:, 1],
         )
     return stored
 
@@ -377,8 +454,9 @@ def _rigid_fit(source: _StoredPart, gripper_width: float) -> float:
 def _match_of(part: Part, ranked: _Ranked, source: _StoredPart) -> Match:
     ratio = part_size(source.superquadric) / max(part_size(part.superquadric), tol.TINY)
     return Match(
-        ranked.part_id, source.object_id, source.object_name, ranked.distance, ratio, ranked.fit_share
-    )
+        ranked.part_id, source.object_id, source.object_name, ranked.distance, ratio, ranked.fit_share,
+        AVOID_TAG in source.tags,
+    )  # fmt: skip
 
 
 def _carry_over(
@@ -392,7 +470,10 @@ def _carry_over(
     mu: float,
     method: str,
 ) -> tuple[_Found, int]:
-    """Every matched stored part's grasps carried onto its query part: the valid ones, and how many tried."""
+    """Every matched stored part's grasps carried onto its query part: the valid ones, and how many tried.
+
+    Parts tagged 'avoid' are skipped; grasps tagged 'avoid' are carried (they count in attempted) but
+    dropped once landed."""
     found: list[_Found] = []
     attempted = 0
     for part, part_ranked in zip(segmentation.parts, ranked, strict=True):
@@ -400,7 +481,7 @@ def _carry_over(
             continue
         for match in part_ranked:
             source = stored[match.part_id]
-            if len(source.grasps) == 0:
+            if len(source.grasps) == 0 or AVOID_TAG in source.tags:
                 continue
             carried = transfer_grasps(
                 source.superquadric, source.grasps, part.superquadric, mesh, part.face_indices,
@@ -408,23 +489,40 @@ def _carry_over(
                 source_points=source.points, target_points=part.points, alignment=match.alignment,
             )  # fmt: skip
             attempted += carried.attempted
-            k = len(carried.grasps)
-            if k == 0:
-                continue
-            found.append(
-                _Found(
-                    carried.grasps,
-                    np.full(k, part.index),
-                    np.where(carried.faithful, TRANSFERRED, ADAPTED),
-                    np.full(k, match.part_id),
-                    source.grasp_ids[carried.source_index],
-                    carried.turn_deg,
-                    carried.shift_m,
-                    np.full((k, 4, 4), np.nan),
-                    np.full(k, np.nan),
-                )
-            )
+            landed = _landed(carried, source, part.index, match.part_id)
+            if len(landed.grasps):
+                found.append(landed)
     return _Found.concatenate(found), attempted
+
+
+def _landed(carried: TransferResult, source: _StoredPart, part: int, part_id: int) -> _Found:
+    """The valid carried grasps of one source part on query part `part`, with what their sources knew;
+    those whose source grasp is tagged 'avoid' dropped."""
+    index = carried.source_index  # (v,) into the source's grasps
+    tags = source.grasp_tags[index]
+    keep = np.array([AVOID_TAG not in t for t in tags], dtype=bool)
+    k = len(index)
+    faithful = carried.faithful
+    landed_tags = _objects(k, None)
+    for i in range(k):
+        landed_tags[i] = source.tags | tags[i] if faithful[i] else source.tags
+    found = _Found(
+        carried.grasps,
+        np.full(k, part),
+        np.where(faithful, TRANSFERRED, ADAPTED),
+        np.full(k, part_id),
+        source.grasp_ids[index],
+        carried.turn_deg,
+        carried.shift_m,
+        np.full((k, 4, 4), np.nan),
+        np.full(k, np.nan),
+        source.trials[index],
+        source.successes[index],
+        landed_tags,
+        _objects(k, source.category),
+        np.full(k, np.nan),
+    )
+    return found.take(keep)
 
 
 def _top_up(

@@ -223,6 +223,7 @@ def transfer_view(outcome: TransferOutcome, watertight: bool) -> dict[str, Any]:
         g["source_part_id"] = sp if carried else None
         g["source_grasp_id"] = sg if carried else None
         g["fidelity"] = {"turn_deg": turn, "shift_m": shift} if carried else None
+    _knowledge_views(grasps, outcome)
     stats = {
         "attempted": outcome.attempted,
         "valid": outcome.valid,
@@ -231,5 +232,29 @@ def transfer_view(outcome: TransferOutcome, watertight: bool) -> dict[str, Any]:
         "collision_rejected": outcome.collision_rejected,
         "jaw_rejected": outcome.jaw_rejected,
         "timing_ms": outcome.timing_ms,
+        **_category_stats(grasps),
+        "rank_by": outcome.rank_by,
     }
     return {"parts": parts, "grasps": grasps, "stats": stats, "watertight": watertight}
+
+
+def _knowledge_views(grasps: list[dict[str, Any]], outcome: TransferOutcome) -> None:
+    """Add what each returned grasp's source knew: outcomes, predicted success, tags, category."""
+    for i, g in enumerate(grasps):
+        carried = g["origin"] != ORIGINS[PLANNED]
+        trials, successes = int(outcome.source_trials[i]), int(outcome.source_successes[i])
+        g["source_outcomes"] = {"trials": trials, "successes": successes} if carried else None
+        g["predicted_success"] = float(outcome.predicted_success[i])
+        g["tags"] = sorted(outcome.tags[i])
+        g["source_category"] = outcome.source_category[i] if carried else None
+
+
+def _category_stats(grasps: list[dict[str, Any]]) -> dict[str, Any]:
+    """Returned carried-over grasps per source category ('' for none), and the first grasp's."""
+    counts: dict[str, int] = {}
+    for g in grasps:
+        if g["origin"] != ORIGINS[PLANNED]:
+            key = g["source_category"] or ""
+            counts[key] = counts.get(key, 0) + 1
+    best = grasps[0]["source_category"] if grasps and grasps[0]["origin"] != ORIGINS[PLANNED] else None
+    return {"source_categories": counts, "best_source_category": best}

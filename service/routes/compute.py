@@ -16,6 +16,8 @@ from service.deps import (
     MuField,
     RankByField,
     Svc,
+    TaskField,
+    TransferRankByField,
     WidthField,
     load_upload,
 )
@@ -61,7 +63,7 @@ def post_transfer(
     gripper: GripperField = None,
     gripper_width: WidthField = None,
     mu: MuField = 0.5,
-    rank_by: RankByField = "quality",
+    rank_by: TransferRankByField = None,
     exclude_object_id: ExcludedIds = None,
     method: Annotated[
         str,
@@ -71,6 +73,7 @@ def post_transfer(
         ),
     ] = "gtp",
     file_format: FormatField = None,
+    task: TaskField = None,
 ) -> dict:
     """Grasps for the mesh carried over from the most similar stored parts, posed for the gripper."""
     hand = resolve_gripper(gripper, gripper_width)
@@ -85,5 +88,6 @@ def post_transfer(
         exclude_object_ids=exclude_object_id or (),
         method=method,
         rank_by=rank_by,
+        task=task.strip().lower() if task and task.strip() else None,
     )
     return {**views.transfer_view(outcome, loaded.watertight), "warnings": list(loaded.warnings)}
