@@ -327,10 +327,10 @@ def _check(
     for i in range(k):
         if not rigid[i]:
             reasons.append("not a rigid transform: the 3x3 block must be a rotation and the last row 0 0 0 1")
-        elif not evaluation.closed[i]:
-            reasons.append("the jaws, closed along the pose's x axis, meet nothing within the opening")
         elif not evaluation.collision_free[i]:
             reasons.append("the opened gripper at this pose collides with the object")
+        elif not evaluation.closed[i]:
+            reasons.append("the jaws, closed along the pose's x axis, meet nothing within the opening")
         elif not evaluation.valid[i]:
             reasons.append("not a valid grasp: wider than the opening, not through material or no closure")
         elif part[i] < 0:
