@@ -311,12 +311,7 @@ def transfer_mesh(
             hand, mu, seed,
         )  # fmt: skip
     clock.lap("plan")
-    if rank_by is None:
-        rank_by = "predicted_success" if bool(np.any(carried.source_trials > 0)) else "quality"
-    found = _with_prediction(_Found.concatenate([carried, planned]))
-    if task is not None:
-        found = found.take(np.array([task in t for t in found.tags], dtype=bool))
-    found = _select(found, max_grasps, min_grasps_per_part, _score(found, rank_by))
+    found, rank_by = _choose(carried, planned, rank_by, task, max_grasps, min_grasps_per_part)
     valid = len(carried.grasps)
     faithful = int(np.sum(carried.origin == TRANSFERRED))
     return TransferOutcome(
@@ -325,6 +320,20 @@ def transfer_mesh(
         valid, faithful, *rejected, clock.total(), found.source_trials, found.source_successes,
         found.predicted, found.tags, found.source_category, rank_by,
     )  # fmt: skip
+
+
+def _choose(
+    carried: _Found, planned: _Found, rank_by: str | None, task: str | None, max_grasps: int, per_part: int
+) -> tuple[_Found, str]:
+    """The grasps to return, with their predicted success, and what ordered them: rank_by, or when None
+    predicted_success if any carried grasp's source has outcomes, else quality. A task keeps only the
+    grasps carrying its tag."""
+    if rank_by is None:
+        rank_by = "predicted_success" if bool(np.any(carried.source_trials > 0)) else "quality"
+    found = _with_prediction(_Found.concatenate([carried, planned]))
+    if task is not None:
+        found = found.take(np.array([task in t for t in found.tags], dtype=bool))
+    return _select(found, max_grasps, per_part, _score(found, rank_by)), rank_by
 
 
 def _with_prediction(found: _Found) -> _Found:
