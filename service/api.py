@@ -8,7 +8,7 @@ from service.admission import Admission, HeavyRequests
 from service.limits import KeyGate, UploadLimit
 from service.openapi import install_openapi
 from service.problems import add_problem_handlers
-from service.routes import compute, docs, grasps, health, store, view
+from service.routes import compute, docs, grasps, health, knowledge, store, view
 from service.settings import Settings
 from service.usecases import Service
 
@@ -34,7 +34,7 @@ def create_app(settings: Settings | None = None, service: Service | None = None)
     app.add_middleware(UploadLimit, max_bytes=s.max_upload_bytes)
     app.add_middleware(KeyGate, key=s.api_key, protect=s.protect)
     add_problem_handlers(app)
-    for router in (health.router, store.router, compute.router, grasps.router, view.router):
+    for router in (health.router, store.router, compute.router, grasps.router, knowledge.router, view.router):
         app.include_router(router)
     docs.add_docs(app)
     install_openapi(app)
