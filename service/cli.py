@@ -520,7 +520,7 @@ def add_eval_command(subparsers: Subparsers) -> None:
     )
     parser.add_argument("--meshes", help="a folder of meshes to evaluate instead of the demo catalog")
     parser.add_argument(
-        "--out", help="output folder for report.md, results.json and the figure "
+        "--out", help="output folder for report.md, results.json and the two figures "
         "(unset: eval-out/catalog or eval-out/meshes)"
     )  # fmt: skip
     parser.add_argument("--methods", help="comma-separated transfer methods (unset: all)")

@@ -4,7 +4,8 @@ loading  : the objects (the demo catalog, or a folder of meshes with its manifes
 split    : the committed development / held-out split of the real meshes
 protocol : store every object, query each against all the others, time direct planning beside it
 metrics  : the figures of one query (fidelity, quality, retrieval) and their pooled summaries
-report   : report.md and results.json; plots: the one histogram figure (matplotlib is optional)
+report   : report.md and results.json; plots: the histogram figure; views: the parts-and-grasps figure
+           (matplotlib is optional)
 """
 
 from __future__ import annotations
@@ -54,11 +55,12 @@ def run_eval(
         print("the evaluation needs at least two objects", file=sys.stderr)
         return 2
     report = evaluate(objects, protocol, workdir=out, progress=progress)
-    figure = write_outputs(report, out, title)
+    figures = write_outputs(report, out, title)
     for stale in out.glob("eval.db*"):
         stale.unlink()
-    text = render_markdown(report, title, figure.name if figure else None)
+    text = render_markdown(report, title, figures)
     print("## Summary" + text.partition("## Summary")[2].split("\n## ")[0])
-    drawn = f"the figure {figure}" if figure else f"no figure (matplotlib is not installed: {INSTALL_HINT})"
+    paths = " and ".join(str(out / name) for name in figures.values())
+    drawn = f"the figures {paths}" if figures else f"no figure (matplotlib is not installed: {INSTALL_HINT})"
     print(f"\nwrote {out / 'report.md'}, {out / 'results.json'} and {drawn}")
     return 0

@@ -25,6 +25,7 @@ from gtp.similarity import primitive_kind
 from service.evaluation.loading import EvalObject
 from service.evaluation.metrics import ObjectResult, Query, result_of, summaries
 from service.evaluation.split import CATALOG, DEVELOPMENT, HELD_OUT
+from service.evaluation.views import view_of
 from service.settings import Settings
 from service.store import repositories
 from service.store.migrate import upgrade
@@ -108,10 +109,11 @@ def evaluate(
     started = time.perf_counter()
     steps = len(objects) * (1 + len(protocol.methods))
     bar = tqdm(total=steps, desc="gtp eval", unit="step", disable=not progress, file=sys.stderr)
+    views: dict[str, dict[str, Any]] = {}
     try:
         stored = _store_all(service, objects, protocol, bar)
         results = [
-            _query(service, obj, method, stored, objects, protocol, bar)
+            _query(service, obj, method, stored, objects, protocol, bar, views)
             for method in protocol.methods
             for obj in objects
         ]
@@ -128,6 +130,7 @@ def evaluate(
         "results": [asdict(r) for r in results],
         "segmentation": stored.segmentation,
         "summary": summaries(results, groups),
+        "views": {o.name: views[o.name] for o in objects if o.name in views},
     }
 
 
@@ -180,8 +183,10 @@ def _query(
     objects: list[EvalObject],
     protocol: Protocol,
     bar: tqdm,
+    views: dict[str, dict[str, Any]],
 ) -> ObjectResult:
-    """One object queried against all the others with one method, and as many grasps planned directly."""
+    """One object queried against all the others with one method, and as many grasps planned directly;
+    with the viewed method, what the parts-and-grasps figure draws of it goes into views."""
     bar.set_postfix_str(f"{method}: {obj.name}")
     mesh = stored.loaded[obj.name].mesh
     t0 = time.perf_counter()
@@ -190,6 +195,8 @@ def _query(
         mu=protocol.mu, exclude_object_ids=[stored.object_ids[obj.name]], method=method, seed=protocol.seed,
     )  # fmt: skip
     query_ms = (time.perf_counter() - t0) * 1e3
+    if method == _viewed_method(protocol):
+        views[obj.name] = view_of(outcome, method, protocol.seed)
     t0 = time.perf_counter()
     direct = plan_grasps(
         mesh,
@@ -207,6 +214,11 @@ def _query(
     )  # fmt: skip
     bar.update(1)
     return result_of(query, stored.categories, stored.kinds)
+
+
+def _viewed_method(protocol: Protocol) -> str:
+    """The method whose grasps the parts-and-grasps figure shows: gtp when run, else the first."""
+    return "gtp" if "gtp" in protocol.methods else protocol.methods[0]
 
 
 def _segmentation_score(obj: EvalObject, seed: int) -> dict[str, Any]:

@@ -1,4 +1,4 @@
-"""The Markdown report and the JSON file of an evaluation, and the figure beside them."""
+"""The Markdown report and the JSON file of an evaluation, and the two figures beside them."""
 
 from __future__ import annotations
 
@@ -8,8 +8,10 @@ from pathlib import Path
 from typing import Any
 
 from gtp.transfer import FAITHFUL_SHIFT_M, FAITHFUL_TURN_DEG
-from service.evaluation.plots import INSTALL_HINT, write_histograms
+from service.evaluation.plots import FIGURE_NAME, INSTALL_HINT, write_histograms
 from service.evaluation.split import CATALOG, DEVELOPMENT, HELD_OUT, RULE
+from service.evaluation.views import BEST_GRASPS, write_parts_figure
+from service.evaluation.views import FIGURE_NAME as PARTS_FIGURE_NAME
 
 # The study's Table 1 (METHOD.md): P(valid), mean quality of all transferred (invalid = 0), of the
 # valid transferred, and of the precomputed grasps. Printed beside ours; never used as a result.
@@ -335,20 +337,56 @@ def _figure(figure: str | None) -> list[str]:
     ]
 
 
-def render_markdown(report: dict[str, Any], title: str, figure: str | None = None) -> str:
-    """The Markdown report of an evaluation dict; figure is the histogram image's file name, if drawn."""
+def _parts_figure(report: dict[str, Any], figure: str | None) -> list[str]:
+    if figure is None:
+        if not report.get("views"):
+            return []
+        return [
+            "## Parts and best grasps",
+            "",
+            f"The figure was skipped: matplotlib is not installed ({INSTALL_HINT}).",
+            "",
+        ]
+    return [
+        "## Parts and best grasps",
+        "",
+        "Per object, a subsample of the query's surface samples coloured by part, and its first "
+        f"{BEST_GRASPS} returned grasps (in the order POST /transfer returns them, best first) as jaw "
+        "segments between their two contacts: faithful, adapted or planned. Every subplot has the "
+        "same view angle and equal scaling on its three axes; the side of its cube is in its title.",
+        "",
+        f"![parts and best grasps]({figure})",
+        "",
+    ]
+
+
+def _figure_links(figures: dict[str, str]) -> list[str]:
+    """A line near the top linking to the figures drawn, so that they are one click away."""
+    titles = {FIGURE_NAME: "quality histograms", PARTS_FIGURE_NAME: "parts and best grasps"}
+    links = [f"[{titles.get(name, name)}]({name})" for name in figures.values()]
+    return [f"**Figures:** {', '.join(links)}.", ""] if links else []
+
+
+def render_markdown(report: dict[str, Any], title: str, figures: dict[str, str] | None = None) -> str:
+    """The Markdown report of an evaluation dict; figures maps 'histograms' and 'parts' to the file
+    names of the images drawn (a missing key: that figure was not drawn)."""
+    figures = figures or {}
     groups = [g for g in report["sets"] if g != "all"]
-    lines = [*_introduction(report, title), *_honesty(report), *_summary_tables(report)]
+    lines = [*_introduction(report, title), *_figure_links(figures), *_honesty(report)]
+    lines += _summary_tables(report)
     for group in groups:
         lines += _group_section(report, group)
-    lines += _figure(figure) + _segmentation(report)
-    return "\n".join(lines)
+    lines += _figure(figures.get("histograms")) + _parts_figure(report, figures.get("parts"))
+    return "\n".join(lines + _segmentation(report))
 
 
-def write_outputs(report: dict[str, Any], out: Path, title: str) -> Path | None:
-    """Write results.json, the figure (when matplotlib is installed) and report.md; the figure's path."""
+def write_outputs(report: dict[str, Any], out: Path, title: str) -> dict[str, str]:
+    """Write results.json (without the figures' drawing data), the figures (when matplotlib is
+    installed) and report.md; the file names of the figures drawn, as render_markdown takes them."""
     out.mkdir(parents=True, exist_ok=True)
-    (out / "results.json").write_text(json.dumps(report, indent=1))
-    figure = write_histograms(report, out)
-    (out / "report.md").write_text(render_markdown(report, title, figure.name if figure else None))
-    return figure
+    results = {key: value for key, value in report.items() if key != "views"}
+    (out / "results.json").write_text(json.dumps(results, indent=1))
+    drawn = {"histograms": write_histograms(report, out), "parts": write_parts_figure(report, out)}
+    figures = {key: path.name for key, path in drawn.items() if path is not None}
+    (out / "report.md").write_text(render_markdown(report, title, figures))
+    return figures

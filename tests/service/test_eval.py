@@ -5,9 +5,11 @@ Runs on the test database (SQLite, or Postgres through GTP_TEST_DATABASE_URL).
 
 from __future__ import annotations
 
+import importlib
 import json
 import math
 import re
+import struct
 import sys
 from pathlib import Path
 
@@ -27,6 +29,8 @@ from service.evaluation.split import (
     HELD_OUT_MESHES,
     split_by_rule,
 )
+from service.evaluation.views import BEST_GRASPS, DPI, MAX_POINTS, MIN_PART_POINTS, figure_pixels
+from service.evaluation.views import FIGURE_NAME as PARTS_FIGURE_NAME
 
 MESHES = Path(__file__).resolve().parents[2] / ".." / "shared" / "meshes"
 # Figures that measure the machine, not the method: left out of the determinism comparison.
@@ -64,18 +68,55 @@ def reduced(tmp_path_factory, database_url):
     return tmp, _run(database_url, tmp / "first"), _run(database_url, tmp / "second")
 
 
-def test_the_report_files_are_written_with_one_figure(reduced):
+def _png_size(path: Path) -> tuple[int, int]:
+    """(width, height) from a PNG's IHDR chunk."""
+    data = path.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and data[12:16] == b"IHDR"
+    return struct.unpack(">II", data[16:24])
+
+
+def test_the_report_files_are_written_with_two_figures(reduced):
     tmp, _, _ = reduced
     out = tmp / "first"
     assert (out / "report.md").exists() and (out / "results.json").exists()
-    assert sorted(p.name for p in out.glob("*.png")) == [FIGURE_NAME]
+    assert sorted(p.name for p in out.glob("*.png")) == sorted([FIGURE_NAME, PARTS_FIGURE_NAME])
     assert (out / FIGURE_NAME).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     saved = json.loads((out / "results.json").read_text())
     assert saved["settings"]["seed"] == 0
+    assert "views" not in saved  # drawing data stays out of the results
     assert re.fullmatch(r"[0-9a-f]{7,}(-dirty)?|unknown", saved["commit"])
     text = (out / "report.md").read_text()
     assert f"Commit `{saved['commit']}`" in text and "Seed 0" in text
     assert f"![quality histograms]({FIGURE_NAME})" in text
+
+
+def test_the_parts_figure_is_drawn_at_its_size_and_linked_from_the_report(reduced):
+    tmp, _, _ = reduced
+    figure = tmp / "first" / PARTS_FIGURE_NAME
+    # Two objects: two 3-inch subplots side by side under a half-inch legend band, at 90 dpi.
+    assert figure_pixels(2) == (2 * 3 * DPI, round(3.5 * DPI)) == _png_size(figure)
+    # Drawn, not blank: the empty 3D boxes are grey and the legend alone colours about 300 pixels;
+    # the parts and grasps of the two objects colour some 2000.
+    pixels = importlib.import_module("matplotlib.image").imread(figure)[..., :3]
+    assert ((pixels.max(axis=-1) - pixels.min(axis=-1)) > 0.2).sum() > 1200
+    text = (tmp / "first" / "report.md").read_text()
+    assert f"![parts and best grasps]({PARTS_FIGURE_NAME})" in text
+    assert f"[parts and best grasps]({PARTS_FIGURE_NAME})" in text.split("## Summary")[0]  # linked at the top
+
+
+def test_the_figure_keeps_little_of_each_query(reduced):
+    _, report, _ = reduced
+    assert list(report["views"]) == ["lightbulb", "screwdriver"]
+    by_name = {r["name"]: r for r in report["results"] if r["method"] == "gtp"}
+    for name, view in report["views"].items():
+        assert view["method"] == "gtp" and len(view["parts"]) == by_name[name]["n_query_parts"]
+        n_points = sum(len(points) for points in view["parts"])
+        assert 0 < n_points <= MAX_POINTS + MIN_PART_POINTS * len(view["parts"])
+        assert all(len(point) == 3 for points in view["parts"] for point in points)
+        assert len(view["grasps"]) == min(BEST_GRASPS, by_name[name]["n_returned"])
+        for grasp in view["grasps"]:
+            assert np.asarray(grasp["contacts"]).shape == (2, 3)
+            assert grasp["origin"] in ("transferred", "adapted", "planned") and 0 < grasp["quality"] <= 1
 
 
 def test_the_report_speaks_to_users_and_marks_tuned_data(reduced):
@@ -195,7 +236,7 @@ def test_without_matplotlib_the_report_is_written_and_says_the_figure_was_skippe
     # A None entry in sys.modules makes `import matplotlib` raise ImportError, as when it is not installed.
     monkeypatch.setitem(sys.modules, "matplotlib", None)
     monkeypatch.setitem(sys.modules, "matplotlib.pyplot", None)
-    assert write_outputs(report, tmp_path, "no plots") is None
+    assert write_outputs(report, tmp_path, "no plots") == {}
     assert not list(tmp_path.glob("*.png"))
     assert json.loads((tmp_path / "results.json").read_text())["results"] == report["results"]
     text = (tmp_path / "report.md").read_text()
