@@ -532,6 +532,62 @@ def add_eval_command(subparsers: Subparsers) -> None:
     parser.set_defaults(func=run)
 
 
+# ---- simulate -----------------------------------------------------------------------------------
+def add_simulate_command(subparsers: Subparsers) -> None:
+    """`gtp simulate [OBJECT_ID ...] [--all]`: shake-test stored grasps, each result an outcome."""
+
+    def simulate(args: argparse.Namespace) -> int:
+        from tqdm import tqdm
+
+        from gtp.simulation import ShakeTest, SimulationUnavailable
+        from service.simulate import simulate_object
+        from service.usecases import list_objects
+
+        if bool(args.object_ids) == args.all:
+            raise CliError("give the ids of stored objects to simulate, or --all (not both)")
+        if not args.mu >= 0 or not (args.close_force is None or args.close_force > 0):
+            raise CliError("--mu must be >= 0 and --close-force positive (newtons per finger)")
+        settings = _settings()
+        _ready_database(settings, create=False)
+        service = _service(settings)
+        try:
+            ids = args.object_ids or [o.id for o in list_objects(service, limit=1_000_000, offset=0)]
+            test = ShakeTest(close_force=args.close_force)
+            for object_id in ids:
+                with tqdm(desc=f"object {object_id}", unit="grasp", disable=args.no_progress) as bar:
+
+                    def progress(done: int, total: int, bar: Any = bar) -> None:
+                        bar.total = total
+                        bar.update(done - bar.n)
+
+                    try:
+                        summary = simulate_object(
+                            service, object_id, gripper=args.gripper, mu=args.mu, test=test, progress=progress
+                        )
+                    except SimulationUnavailable as error:
+                        raise CliError(str(error)) from None
+                print(
+                    f"object {object_id}: {summary.passed} of {summary.simulated} grasps held "
+                    f"({summary.without_pose} without a pose) in {summary.seconds:.1f} s"
+                )
+        finally:
+            service.close()
+        return 0
+
+    parser = subparsers.add_parser(
+        "simulate", help="shake-test stored grasps in PyBullet and record each result as an outcome"
+    )
+    parser.add_argument("object_ids", type=int, nargs="*", metavar="OBJECT_ID", help="stored object ids")
+    parser.add_argument("--all", action="store_true", help="every stored object")
+    parser.add_argument("--gripper", default=None, help="gripper to try (unset: each grasp's own)")
+    parser.add_argument("--mu", type=float, default=0.5, help="friction coefficient of the object")
+    parser.add_argument(
+        "--close-force", type=float, default=None, help="grip force per finger, N (unset: rated)"
+    )
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar (for logs and CI)")
+    parser.set_defaults(func=simulate)
+
+
 SUBCOMMANDS: list[Callable[[Subparsers], None]] = [
     add_serve_command,
     add_db_command,
@@ -542,6 +598,7 @@ SUBCOMMANDS: list[Callable[[Subparsers], None]] = [
     add_grasps_command,
     add_eval_command,
     add_export_command,
+    add_simulate_command,
 ]
 
 

@@ -67,5 +67,10 @@ class Settings(BaseSettings):
     health_timeout_s: float = Field(
         2.0, gt=0, description="Longest /health waits for the database before it answers degraded"
     )
+    simulate: bool = Field(
+        False,
+        description="Storing an object (POST /parts, gtp demo, gtp ingest) also shake-tests its new grasps "
+        "in PyBullet and records each result as an outcome (source 'simulation'; needs the sim extra)",
+    )
     auto_migrate: bool = Field(True, description="`gtp serve` applies pending migrations before serving")
     log_level: str = Field("info", description="Log level of the server: debug, info, warning, error")

@@ -215,7 +215,24 @@ def _compute_and_store(
             raise
         return StoredObject(existing, created=False)
     log.debug("stored object %d %r: %d parts", row.id, name, len(new_parts))
+    if service.settings.simulate:
+        _simulate_stored(service, row.id, mu)
     return StoredObject(row, created=True)
+
+
+def _simulate_stored(service: Service, object_id: int, mu: float) -> None:
+    """GTP_SIMULATE: shake-test the new object's grasps, after the write. The object stays stored when
+    the simulation cannot run or runs out of time; the log says so and `gtp simulate` catches up."""
+    from gtp.budget import BudgetExceeded
+    from gtp.simulation import SimulationUnavailable
+    from service.simulate import simulate_object
+
+    try:
+        summary = simulate_object(service, object_id, mu=mu)
+    except (SimulationUnavailable, BudgetExceeded) as error:
+        log.warning("object %d stored without simulated outcomes: %s", object_id, error)
+        return
+    log.info("object %d: %d of %d grasps held the shake test", object_id, summary.passed, summary.simulated)
 
 
 def list_objects(service: Service, *, limit: int, offset: int) -> list[ObjectRow]:
