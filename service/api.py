@@ -7,7 +7,7 @@ from fastapi import FastAPI
 from service.admission import Admission, HeavyRequests
 from service.limits import KeyGate, UploadLimit
 from service.problems import add_problem_handlers
-from service.routes import compute, grasps, health, store
+from service.routes import compute, grasps, health, jobs, store
 from service.settings import Settings
 from service.usecases import Service
 
@@ -25,12 +25,17 @@ def create_app(settings: Settings | None = None, service: Service | None = None)
     )
     app.state.service = service
     app.state.admission = Admission(s.workers, s.max_queue)
+    app.state.queue = None  # without GTP_BROKER_URL async requests answer 503 (queue not configured)
+    if s.broker_url:
+        from service.queue import JobQueue
+
+        app.state.queue = JobQueue(s)
     # Outermost first to see a request: the key, then the size, then admission and the time budget;
     # each refuses before the body is read.
     app.add_middleware(HeavyRequests, admission=app.state.admission, timeout_s=s.request_timeout_s)
     app.add_middleware(UploadLimit, max_bytes=s.max_upload_bytes)
     app.add_middleware(KeyGate, key=s.api_key, protect=s.protect)
     add_problem_handlers(app)
-    for router in (health.router, store.router, compute.router, grasps.router):
+    for router in (health.router, store.router, compute.router, grasps.router, jobs.router):
         app.include_router(router)
     return app

@@ -58,10 +58,28 @@ def _serve(args: argparse.Namespace) -> int:
         )
     if settings.auto_migrate and not args.no_migrate:
         _migrate(settings)
-    app = create_app(settings)
     print(f"gtp serving at http://{args.host}:{args.port} (API docs at /docs)", file=sys.stderr, flush=True)
-    uvicorn.run(app, host=args.host, port=args.port, log_level=settings.log_level.lower())
+    level = settings.log_level.lower()
+    if args.workers > 1:
+        _share_cores(args.workers)
+        # Each process builds its own app from the environment (the factory), with its own pool and index.
+        factory = "service.api:create_app"
+        uvicorn.run(
+            factory, factory=True, workers=args.workers, host=args.host, port=args.port, log_level=level
+        )
+        return 0
+    uvicorn.run(create_app(settings), host=args.host, port=args.port, log_level=level)
     return 0
+
+
+def _share_cores(processes: int) -> None:
+    """Unless set, GTP_WORKERS and GTP_MAX_QUEUE are per process: split the cores between processes, so
+    N processes compute as many heavy requests at once (and hold as much memory) as one did."""
+    import os
+
+    share = str(max(1, (os.cpu_count() or 1) // processes))
+    for name in ("GTP_WORKERS", "GTP_MAX_QUEUE"):
+        os.environ.setdefault(name, share)
 
 
 def add_serve_command(subparsers: Subparsers) -> None:
@@ -69,7 +87,19 @@ def add_serve_command(subparsers: Subparsers) -> None:
     parser.add_argument("--host", default="127.0.0.1", help="interface to listen on (default 127.0.0.1)")
     parser.add_argument("--port", type=int, default=8000, help="port to listen on (default 8000)")
     parser.add_argument("--no-migrate", action="store_true", help="do not apply pending migrations first")
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=_cores(),
+        help=f"server processes (default: one per core, {_cores()} here); each holds its own memory",
+    )
     parser.set_defaults(func=_serve)
+
+
+def _cores() -> int:
+    import os
+
+    return os.cpu_count() or 1
 
 
 # ---- db -----------------------------------------------------------------------------------------
@@ -128,6 +158,8 @@ def _ingest(args: argparse.Namespace) -> int:
         p for p in folder.glob(pattern) if p.is_file() and p.suffix.lower()[1:] in SUPPORTED_FORMATS
     )
     settings = Settings()
+    if args.workers:
+        return _ingest_queued(settings, files, args)
     service = _service(settings)
     stored = skipped = failed = 0
     try:
@@ -164,6 +196,59 @@ def _ingest(args: argparse.Namespace) -> int:
     return 1 if failed else 0
 
 
+def _ingest_queued(settings: Settings, files: list[Path], args: argparse.Namespace) -> int:
+    """`gtp ingest --workers`: every mesh queued as a job, then a progress bar over the jobs."""
+    from tqdm import tqdm
+
+    from service.errors import ServiceError
+    from service.jobs import follow_jobs, submit_store
+    from service.queue import JobQueue
+
+    if not settings.broker_url:
+        print("error: --workers needs GTP_BROKER_URL (e.g. redis://127.0.0.1:6379/0)", file=sys.stderr)
+        return 2
+    params = {
+        "grasps_per_part": args.grasps_per_part or settings.grasps_per_part,
+        "mu": args.mu,
+        "gripper": args.gripper,
+        "gripper_width": args.gripper_width,
+    }
+    service, sender = _service(settings), JobQueue(settings)
+    job_ids, skipped, failed = [], 0, 0
+    try:
+        for path in files:
+            fields = {"name": path.stem, "category": args.category, "params": params}
+            try:
+                sub = submit_store(service, sender, path.read_bytes(), path.suffix[1:].lower(), **fields)
+            except ServiceError as error:
+                failed += 1
+                print(f"not queued {path.name}: {error.detail}", file=sys.stderr)
+                continue
+            skipped += int(sub.stored is not None)
+            if sub.stored is None and sub.job is not None:
+                job_ids.append(sub.job.id)
+        names = {}
+        with tqdm(total=len(job_ids), desc="jobs", unit="job") as bar:
+
+            def show(rows: list) -> None:
+                ended = [r for r in rows if r.state in ("done", "failed")]
+                for r in ended:
+                    if r.state == "failed" and r.id not in names:
+                        tqdm.write(f"failed {r.name}: {(r.problem or {}).get('detail')}", file=sys.stderr)
+                    names[r.id] = r.state
+                bar.n = len(ended)
+                bar.set_postfix(running=sum(r.state == "running" for r in rows), refresh=False)
+                bar.refresh()
+
+            rows = follow_jobs(service, job_ids, show) if job_ids else []
+    finally:
+        service.close()
+    done = sum(r.state == "done" for r in rows)
+    failed += len(rows) - done
+    print(f"{done} stored by workers, {skipped} already stored, {failed} refused, of {len(files)} mesh files")
+    return 1 if failed else 0
+
+
 def add_ingest_command(subparsers: Subparsers) -> None:
     parser = subparsers.add_parser(
         "ingest", help="store every mesh in a folder, skipping those already stored"
@@ -175,6 +260,11 @@ def add_ingest_command(subparsers: Subparsers) -> None:
     parser.add_argument("--gripper", default=None, help=_GRIPPER_HELP)
     parser.add_argument("--gripper-width", type=float, default=None, help=_WIDTH_HELP)
     parser.add_argument("--mu", type=float, default=0.5, help="friction coefficient")
+    parser.add_argument(
+        "--workers",
+        action="store_true",
+        help="queue every mesh as a job for `gtp worker` processes (GTP_BROKER_URL) and follow them",
+    )
     parser.set_defaults(func=_ingest)
 
 
@@ -329,6 +419,34 @@ def add_eval_command(subparsers: Subparsers) -> None:
     parser.set_defaults(func=run)
 
 
+# ---- worker -------------------------------------------------------------------------------------
+def add_worker_command(subparsers: Subparsers) -> None:
+    """`gtp worker [--concurrency N]`: run queued jobs (POST /parts?async=true, gtp ingest --workers)."""
+
+    def worker(args: argparse.Namespace) -> int:
+        from service.queue import run_worker
+
+        settings = Settings()
+        if not settings.broker_url:
+            print(
+                "error: set GTP_BROKER_URL (e.g. redis://127.0.0.1:6379/0) to run a worker", file=sys.stderr
+            )
+            return 2
+        if settings.auto_migrate and not args.no_migrate:
+            _migrate(settings)
+        run_worker(settings, args.concurrency, loglevel=settings.log_level.upper())
+        return 0
+
+    parser = subparsers.add_parser(
+        "worker", help="run queued store jobs from GTP_BROKER_URL (start as many as you like, anywhere)"
+    )
+    parser.add_argument(
+        "--concurrency", type=int, default=_cores(), help="jobs run at once (default: one per core)"
+    )
+    parser.add_argument("--no-migrate", action="store_true", help="do not apply pending migrations first")
+    parser.set_defaults(func=worker)
+
+
 SUBCOMMANDS: list[Callable[[Subparsers], None]] = [
     add_serve_command,
     add_db_command,
@@ -337,6 +455,7 @@ SUBCOMMANDS: list[Callable[[Subparsers], None]] = [
     add_transfer_command,
     add_eval_command,
     add_export_command,
+    add_worker_command,
 ]
 
 

@@ -73,3 +73,13 @@ class TimedOut(ServiceUnavailable):
 
 class DatabaseUnavailable(ServiceUnavailable):
     title, slug = "Database unavailable", "database-unavailable"
+
+
+class QueueNotConfigured(ServiceError):
+    """An async request to a server started without GTP_BROKER_URL: retrying will not help."""
+
+    status, title, slug = 503, "Job queue not configured", "queue-not-configured"
+
+
+class QueueUnavailable(ServiceUnavailable):
+    title, slug = "Job queue unavailable", "queue-unavailable"

@@ -68,6 +68,18 @@ class Settings(BaseSettings):
     health_timeout_s: float = Field(
         2.0, gt=0, description="Longest /health waits for the database before it answers degraded"
     )
+    broker_url: str | None = Field(
+        None,
+        description="Broker of the job queue (POST /parts?async=true, gtp worker, gtp ingest --workers), "
+        "e.g. redis://127.0.0.1:6379/0; unset: async requests are answered 503 (queue not configured)",
+    )
+    job_redelivery_s: float = Field(
+        600.0,
+        gt=0,
+        description="A job whose worker vanished (kill -9, machine lost) is handed to another worker after "
+        "this many seconds; keep it above the longest job (a job redelivered early is computed twice, "
+        "stored once)",
+    )
     auto_migrate: bool = Field(True, description="`gtp serve` applies pending migrations before serving")
     log_level: str = Field("info", description="Log level of the server: debug, info, warning, error")
 

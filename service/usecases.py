@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import PurePath
 from typing import TYPE_CHECKING
@@ -31,6 +31,13 @@ if TYPE_CHECKING:
     from gtp.segmentation import Segmentation
 
 log = logging.getLogger("gtp.service")
+
+# Told the fraction done (0..1) and the stage's name as a long store goes on (the job queue's progress).
+Progress = Callable[[float, str], None]
+
+
+def _no_progress(_fraction: float, _message: str) -> None:
+    return None
 
 
 @dataclass
@@ -121,6 +128,7 @@ def store_object(
     gripper_width: float | None = None,
     mu: float,
     gripper: Gripper | str | None = None,
+    progress: Progress | None = None,
 ) -> StoredObject:
     """Segment the mesh, plan robot grasps per part for the gripper and store it all in one transaction.
 
@@ -149,6 +157,7 @@ def store_object(
                     gripper_width=gripper_width,
                     mu=mu,
                     gripper=gripper,
+                    progress=progress or _no_progress,
                 )
         # Another request was storing the same bytes: look again for its object (or take over).
 
@@ -164,6 +173,7 @@ def _compute_and_store(
     gripper_width: float | None,
     mu: float,
     gripper: Gripper | str | None,
+    progress: Progress,
 ) -> StoredObject:
     from gtp.robot_grasps import plan_part_robot_grasps
     from gtp.similarity import occupancy_bits
@@ -172,7 +182,9 @@ def _compute_and_store(
     gripper = resolve_gripper(gripper, gripper_width)
 
     mesh = loaded.mesh
+    progress(0.1, "segmenting")
     segmentation = segment(service, mesh)
+    progress(0.4, "planning")
     rng = np.random.default_rng(service.settings.seed)
     per_part = plan_part_robot_grasps(mesh, segmentation.face_labels, grasps_per_part, gripper, mu, rng=rng)
     new_parts = [
@@ -190,6 +202,7 @@ def _compute_and_store(
         )
         for part in segmentation.parts
     ]
+    progress(0.9, "storing")
     try:
         with service.db.write() as session:
             existing = repositories.find_object_by_sha256(session, sha256)

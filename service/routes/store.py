@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Depends, Form, Query, Response
+from fastapi import APIRouter, Depends, Form, Query, Request, Response
+from fastapi.responses import JSONResponse
 
 from service import usecases, views
 from service.deps import (
@@ -26,20 +27,30 @@ from service.deps import (
 )
 from service.grippers import resolve_gripper
 from service.problems import PROBLEMS
+from service.routes.jobs import JobSubmittedOut, submit_parts
 from service.schemas import ObjectDetailOut, ObjectOut, PartDetailOut, PartOut, StoredObjectOut
 
 router = APIRouter(tags=["store"])
+
+_ASYNC = "queue the store as a job (needs GTP_BROKER_URL and a `gtp worker`): 202 with the job"
+AsyncQuery = Annotated[bool, Query(alias="async", description=_ASYNC)]
+AsyncField = Annotated[bool, Form(alias="async", description=_ASYNC)]
 
 
 @router.post(
     "/parts",
     response_model=StoredObjectOut,
     status_code=201,
-    responses={200: {"description": "the same bytes were already stored"}, **PROBLEMS},
+    responses={
+        200: {"description": "the same bytes were already stored"},
+        202: {"model": JobSubmittedOut, "description": "async: queued as a job (Location: /jobs/{id})"},
+        **PROBLEMS,
+    },
     dependencies=[Depends(require_key), HEAVY],
 )
 def post_parts(
     svc: Svc,
+    request: Request,
     response: Response,
     mesh: MeshField,
     name: NameField,
@@ -49,9 +60,19 @@ def post_parts(
     gripper_width: WidthField = None,
     mu: MuField = 0.5,
     file_format: FormatField = None,
-) -> dict:
+    async_query: AsyncQuery = False,
+    async_field: AsyncField = False,
+) -> dict | JSONResponse:
     """Segment the mesh, plan robot grasps per part for the gripper and store it all (201); the same
-    bytes again: 200."""
+    bytes again: 200. With async=true (query or form field): queued as a job for `gtp worker`, 202."""
+    if async_query or async_field:
+        fields = {
+            "grasps_per_part": grasps_per_part,
+            "mu": mu,
+            "gripper": gripper,
+            "gripper_width": gripper_width,
+        }
+        return submit_parts(svc, request, mesh, file_format, name=name, category=category or None, **fields)
     hand = resolve_gripper(gripper, gripper_width)
     data, loaded = load_upload(svc, mesh, file_format)
     stored = usecases.store_object(

@@ -100,3 +100,33 @@ class GraspRow(Base):
     gripper: Mapped[str | None] = mapped_column(sa.Text)
 
     part: Mapped[PartRow] = relationship(back_populates="grasps")
+
+
+class JobRow(Base):
+    """A queued store of one mesh (POST /parts?async=true, `gtp ingest --workers`), run by `gtp worker`.
+
+    state    : queued | running | done | failed
+    progress : 0..1, with `message` naming the stage (reading, segmenting, planning, storing)
+    mesh     : the uploaded bytes until the job ends (the broker message carries only the id)
+    params   : the POST /parts fields (grasps_per_part, mu, gripper, gripper_width)
+    problem  : the problem detail {type, title, status, detail} of a failed job
+    attempts : deliveries to a worker; above 1 when a worker died mid-job and the job was re-delivered
+    """
+
+    __tablename__ = "jobs"
+
+    id: Mapped[str] = mapped_column(sa.String(32), primary_key=True)
+    sha256: Mapped[str] = mapped_column(sa.String(64), unique=True)
+    state: Mapped[str] = mapped_column(sa.String(16), index=True)
+    progress: Mapped[float] = mapped_column(sa.Float)
+    message: Mapped[str] = mapped_column(sa.String(200))
+    name: Mapped[str] = mapped_column(sa.String(200))
+    category: Mapped[str | None] = mapped_column(sa.String(100))
+    format: Mapped[str] = mapped_column(sa.String(8))
+    params: Mapped[dict] = mapped_column(sa.JSON)
+    mesh: Mapped[bytes | None] = mapped_column(sa.LargeBinary)
+    object_id: Mapped[int | None] = mapped_column(sa.ForeignKey("objects.id", ondelete="SET NULL"))
+    problem: Mapped[dict | None] = mapped_column(sa.JSON(none_as_null=True))
+    attempts: Mapped[int]
+    created_at: Mapped[datetime] = mapped_column(sa.DateTime(timezone=True), server_default=sa.func.now())
+    updated_at: Mapped[datetime] = mapped_column(sa.DateTime(timezone=True), server_default=sa.func.now())
