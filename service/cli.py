@@ -420,6 +420,17 @@ def add_eval_command(subparsers: Subparsers) -> None:
 
 
 # ---- worker -------------------------------------------------------------------------------------
+def _resend_lost_jobs(settings: Settings) -> None:
+    from service.jobs import resend_lost_jobs
+    from service.queue import JobQueue
+
+    service = _service(settings)
+    try:
+        resend_lost_jobs(service, JobQueue(settings))
+    finally:
+        service.close()
+
+
 def add_worker_command(subparsers: Subparsers) -> None:
     """`gtp worker [--concurrency N]`: run queued jobs (POST /parts?async=true, gtp ingest --workers)."""
 
@@ -434,6 +445,7 @@ def add_worker_command(subparsers: Subparsers) -> None:
             return 2
         if settings.auto_migrate and not args.no_migrate:
             _migrate(settings)
+        _resend_lost_jobs(settings)
         run_worker(settings, args.concurrency, loglevel=settings.log_level.upper())
         return 0
 

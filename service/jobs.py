@@ -13,6 +13,7 @@ import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from datetime import UTC, datetime, timedelta
 from typing import Protocol
 
 from sqlalchemy.exc import IntegrityError
@@ -196,3 +197,17 @@ def follow_jobs(
         if all(r.state in (DONE, FAILED) for r in rows):
             return rows
         time.sleep(poll_s)
+
+
+def resend_lost_jobs(service: Service, sender: JobSender) -> int:
+    """Send again the queued or running jobs untouched for GTP_JOB_REDELIVERY_S: their message was lost
+    (a broker restarted without persistence). A job still in the broker runs once more at most and is
+    stored once. How many were sent."""
+    idle_since = datetime.now(UTC) - timedelta(seconds=service.settings.job_redelivery_s)
+    with service.db.read() as session:
+        job_ids = job_repository.unfinished_job_ids(session, idle_since=idle_since)
+    for job_id in job_ids:
+        sender.send(job_id)
+    if job_ids:
+        log.warning("sent %d lost job(s) to the queue again", len(job_ids))
+    return len(job_ids)

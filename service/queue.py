@@ -20,18 +20,17 @@ from service.settings import Settings
 log = logging.getLogger("gtp.queue")
 
 TASK = "gtp.store_object"
-QUEUE = "gtp"
 # How often and how long a job waits for the database to come back before it is marked failed.
 RETRY_DELAY_S, RETRY_LIMIT = 5, 60
 PUBLISH_TIMEOUT_S = 3.0
 
 
 @lru_cache(maxsize=4)
-def celery_app(broker_url: str, redelivery_s: float) -> Celery:
-    """The Celery application of a broker, with the store task registered."""
+def celery_app(broker_url: str, redelivery_s: float, queue: str) -> Celery:
+    """The Celery application of a broker and queue, with the store task registered."""
     app = Celery("gtp", broker=broker_url, set_as_current=False)
     app.conf.update(
-        task_default_queue=QUEUE,
+        task_default_queue=queue,
         task_acks_late=True,
         task_reject_on_worker_lost=True,
         task_ignore_result=True,
@@ -53,7 +52,7 @@ def celery_app(broker_url: str, redelivery_s: float) -> Celery:
 def app_for(settings: Settings) -> Celery:
     if not settings.broker_url:
         raise ValueError("GTP_BROKER_URL is not set")
-    return celery_app(settings.broker_url, settings.job_redelivery_s)
+    return celery_app(settings.broker_url, settings.job_redelivery_s, settings.queue_name)
 
 
 class JobQueue:
@@ -106,5 +105,10 @@ def _run_store_job(task: Task, job_id: str) -> str:
 def run_worker(settings: Settings, concurrency: int, loglevel: str = "INFO") -> None:
     """Run a Celery worker of the queue in this process, with `concurrency` pool processes."""
     app = app_for(settings)
-    argv = ["worker", f"--concurrency={concurrency}", f"--queues={QUEUE}", f"--loglevel={loglevel}"]
+    argv = [
+        "worker",
+        f"--concurrency={concurrency}",
+        f"--queues={settings.queue_name}",
+        f"--loglevel={loglevel}",
+    ]
     app.worker_main([*argv, "--without-gossip", "--without-mingle", "--without-heartbeat"])

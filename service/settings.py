@@ -73,6 +73,12 @@ class Settings(BaseSettings):
         description="Broker of the job queue (POST /parts?async=true, gtp worker, gtp ingest --workers), "
         "e.g. redis://127.0.0.1:6379/0; unset: async requests are answered 503 (queue not configured)",
     )
+    queue_name: str = Field(
+        "gtp",
+        min_length=1,
+        max_length=100,
+        description="Broker queue the jobs go through; servers and workers of one deployment share it",
+    )
     job_redelivery_s: float = Field(
         600.0,
         gt=0,

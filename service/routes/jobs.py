@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from datetime import datetime
+from datetime import UTC, datetime
 from typing import Annotated, Literal
 
 from fastapi import APIRouter, Path, Request, UploadFile
@@ -57,9 +57,14 @@ def job_view(row: JobRow) -> dict:
         "result": {"object_id": row.object_id} if row.state == "done" and row.object_id else None,
         "problem": row.problem if row.state == "failed" else None,
         "attempts": row.attempts,
-        "created_at": row.created_at,
-        "updated_at": row.updated_at,
+        "created_at": _utc(row.created_at),
+        "updated_at": _utc(row.updated_at),
     }
+
+
+def _utc(moment: datetime) -> datetime:
+    """SQLite hands timestamps back without their zone; they are UTC."""
+    return moment if moment.tzinfo is not None else moment.replace(tzinfo=UTC)
 
 
 @router.get("/jobs/{job_id}", response_model=JobOut, responses=PROBLEMS)

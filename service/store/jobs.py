@@ -108,8 +108,10 @@ def fail_job(session: Session, job_id: str, problem: dict) -> None:
 
 def unfinished_job_ids(session: Session, *, idle_since: datetime) -> list[str]:
     """Queued or running jobs not touched since idle_since: candidates to send to the broker again."""
+    # SQLite keeps naive UTC timestamps; Postgres compares aware ones.
+    cutoff = idle_since if session.get_bind().dialect.name != "sqlite" else idle_since.replace(tzinfo=None)
     query = sa.select(JobRow.id).where(
-        JobRow.state.in_([QUEUED, RUNNING]), JobRow.updated_at < idle_since, JobRow.mesh.is_not(None)
+        JobRow.state.in_([QUEUED, RUNNING]), JobRow.updated_at < cutoff, JobRow.mesh.is_not(None)
     )
     return list(session.scalars(query))
 

@@ -40,7 +40,7 @@ def database_url(tmp_path_factory: pytest.TempPathFactory) -> str:
 def clean_database(database_url: str) -> str:
     engine = sa.create_engine(database_url)
     with engine.begin() as connection:
-        for table in ("grasps", "parts", "objects"):
+        for table in ("jobs", "grasps", "parts", "objects"):
             connection.execute(sa.text(f"DELETE FROM {table}"))
     engine.dispose()
     return database_url
