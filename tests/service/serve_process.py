@@ -22,17 +22,18 @@ def free_port() -> int:
 class ServeProcess:
     """`python -m service.cli serve` with the given GTP_* settings; `url` once it answers /health."""
 
-    def __init__(self, env: dict[str, str], log_path: Path) -> None:
+    def __init__(self, env: dict[str, str], log_path: Path, workers: int = 1) -> None:
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self._log = open(log_path, "ab")  # noqa: SIM115 (closed in stop)
         full_env = {**os.environ, "GTP_LOG_LEVEL": "warning", **env}
         self.process = subprocess.Popen(
-            [sys.executable, "-m", "service.cli", "serve", "--port", str(self.port)],
+            [sys.executable, "-m", "service.cli", "serve", "--port", str(self.port), f"--workers={workers}"],
             env=full_env,
             stdout=self._log,
             stderr=subprocess.STDOUT,
             cwd=Path(__file__).resolve().parents[2],
+            start_new_session=True,  # kill() takes uvicorn's worker processes with it
         )
         self._wait_ready()
 
@@ -56,7 +57,7 @@ class ServeProcess:
     def kill(self) -> None:
         """kill -9: no chance to clean up."""
         if self.process.poll() is None:
-            os.kill(self.process.pid, signal.SIGKILL)
+            os.killpg(self.process.pid, signal.SIGKILL)
         self.process.wait(10)
 
     def stop(self) -> None:
