@@ -73,13 +73,11 @@ def _serve(args: argparse.Namespace) -> int:
 
 
 def _share_cores(processes: int) -> None:
-    """Unless set, GTP_WORKERS and GTP_MAX_QUEUE are per process: split the cores between processes, so
-    N processes compute as many heavy requests at once (and hold as much memory) as one did."""
+    """GTP_WORKERS counts per process: unless set, the cores are split between the processes, so N
+    processes compute as many heavy requests at once (and hold as much memory) as one did."""
     import os
 
-    share = str(max(1, (os.cpu_count() or 1) // processes))
-    for name in ("GTP_WORKERS", "GTP_MAX_QUEUE"):
-        os.environ.setdefault(name, share)
+    os.environ.setdefault("GTP_WORKERS", str(max(1, (os.cpu_count() or 1) // processes)))
 
 
 def add_serve_command(subparsers: Subparsers) -> None:
