@@ -158,7 +158,7 @@ def test_a_worker_killed_mid_job_hands_it_on_and_it_is_stored_once(
     assert running["state"] == "running", running
     time.sleep(0.5)
     assert queue_client.get(f"/jobs/{job['id']}").json()["state"] == "running"  # nobody finished it
-    assert queue_client.get("/health").json()["objects"] == 0  # no partial object
+    assert queue_client.get("/health").json()["objects"] == 0  # killed while planning: nothing stored
     start_worker(GTP_JOB_REDELIVERY_S="3")
     done = _wait_for(queue_client, job["id"], _ended)
     assert done["state"] == "done", done
