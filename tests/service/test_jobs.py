@@ -134,8 +134,9 @@ def test_the_same_bytes_queued_twice_are_one_job_and_one_object(queue_client, st
 
 
 def test_a_bad_mesh_fails_the_job_with_its_problem(queue_client, start_worker) -> None:
-    response = _post_async(queue_client, b"solid nothing\nendsolid nothing\n", "nothing")
-    assert response.status_code == 202, response.text
+    files = {"mesh": ("nothing.stl", b"solid nothing\nendsolid nothing\n")}
+    response = queue_client.post("/parts", files=files, data={"name": "nothing", "async": "true"})
+    assert response.status_code == 202, response.text  # async as a form field
     start_worker()
     failed = _wait_for(queue_client, response.json()["job"]["id"], _ended)
     assert failed["state"] == "failed" and failed["result"] is None
