@@ -201,6 +201,7 @@ def _ingest_queued(settings: Settings, files: list[Path], args: argparse.Namespa
     from service.errors import ServiceError
     from service.jobs import follow_jobs, submit_store
     from service.queue import JobQueue
+    from service.usecases import mesh_format
 
     if not settings.broker_url:
         print("error: --workers needs GTP_BROKER_URL (e.g. redis://127.0.0.1:6379/0)", file=sys.stderr)
@@ -217,7 +218,7 @@ def _ingest_queued(settings: Settings, files: list[Path], args: argparse.Namespa
         for path in files:
             fields = {"name": path.stem, "category": args.category, "params": params}
             try:
-                sub = submit_store(service, sender, path.read_bytes(), path.suffix[1:].lower(), **fields)
+                sub = submit_store(service, sender, path.read_bytes(), mesh_format(path.name, None), **fields)
             except ServiceError as error:
                 failed += 1
                 print(f"not queued {path.name}: {error.detail}", file=sys.stderr)

@@ -177,3 +177,24 @@ def test_a_worker_killed_mid_job_hands_it_on_and_it_is_stored_once(
     finally:
         engine.dispose()
     assert n_objects == 1 and parts
+
+
+def test_ingest_with_workers_queues_every_mesh_and_follows_them(
+    queue_env, start_worker, tmp_path, monkeypatch, capsys
+) -> None:
+    from service.cli import main
+
+    folder = tmp_path / "meshes"
+    folder.mkdir()
+    (folder / "capsule.stl").write_bytes(export(capsule(), "stl"))
+    (folder / "dumbbell.stl").write_bytes(export(dumbbell(), "stl"))
+    (folder / "broken.stl").write_bytes(b"solid broken\nendsolid broken\n")
+    for name, value in {**queue_env, "GTP_GRASPS_PER_PART": "8"}.items():
+        monkeypatch.setenv(name, value)
+    start_worker()
+    assert main(["ingest", str(folder), "--workers"]) == 1  # one mesh refused
+    out = capsys.readouterr()
+    assert "2 stored by workers, 0 already stored, 1 refused, of 3 mesh files" in out.out
+    assert "failed broken" in out.err
+    assert main(["ingest", str(folder), "--workers"]) == 1  # again: stored ones skipped, the bad one retried
+    assert "0 stored by workers, 2 already stored, 1 refused" in capsys.readouterr().out
