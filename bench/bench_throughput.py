@@ -55,7 +55,12 @@ class PeakRss:
         alive = [p for p in kids if p.status() != psutil.STATUS_ZOMBIE]
         return alive or [self.root]  # one worker: uvicorn serves in the main process
 
+    def cpu_s(self) -> float:
+        """CPU seconds (user + system) the server processes have used so far."""
+        return sum(sum(p.cpu_times()[:2]) for p in self.processes())
+
     def start(self) -> None:
+        self.cpu_at_start = self.cpu_s()
         self.rest = {p.pid: int(p.memory_info().rss) for p in self.processes()}
         self.peak = dict(self.rest)
         self._thread.start()
@@ -129,7 +134,9 @@ def _measure(base: str, pid: int, name: str, data: bytes, args: argparse.Namespa
         start = time.perf_counter()
         latencies = list(pool.map(transfer, range(args.requests)))
         elapsed = time.perf_counter() - start
+        rss.cpu_used = rss.cpu_s() - rss.cpu_at_start
         rss.stop()
+    rss.cores = rss.cpu_used / elapsed
     return args.requests / elapsed, statistics.median(latencies), rss
 
 
@@ -159,7 +166,8 @@ def bench_serving(folder: str, name: str, data: bytes, args: argparse.Namespace)
             server.stop()
         rest = "/".join(f"{v / MB:.0f}" for v in rss.rest.values())
         peak = "/".join(f"{v / MB:.0f}" for v in rss.peak.values())
-        rows.append([f"{workers}", f"{rate:.2f}", f"{p50:.2f}", rest, peak])
+        cpu = f"{rss.cpu_used / args.requests:.2f}"
+        rows.append([f"{workers}", f"{rate:.2f}", f"{p50:.2f}", cpu, f"{rss.cores:.2f}", rest, peak])
     ratio = float(rows[1][1]) / float(rows[0][1])
     for row in rows:
         row.insert(2, f"{float(row[1]) / float(rows[0][1]):.2f}")
@@ -232,7 +240,8 @@ def main() -> int:
             print(f"POST /transfer of {name} ({len(data)} bytes), {args.clients} clients, ", end="")
             print(f"{args.requests} requests")
             rows = bench_serving(folder, name, data, args)
-            table(rows, ["serve --workers", "req/s", "ratio", "p50 s", "RSS at rest MB", "RSS peak MB"])
+            head = ["serve --workers", "req/s", "ratio", "p50 s", "CPU s/req", "cores used"]
+            table(rows, [*head, "RSS at rest MB", "RSS peak MB"])
         if not args.skip_ingest:
             print(f"\ningest of {args.objects} small meshes through the queue ", end="")
             print(f"({args.grasps_per_part} grasps/part)")
