@@ -1,5 +1,5 @@
 # gtp on Postgres:  docker compose up --build   -> http://127.0.0.1:8000/docs
-# Load the demo catalog once:  docker compose run --rm gtp gtp demo
+# Load the demo catalog once:  docker compose run --rm gtp gtp demo   (it migrates the database first)
 # More queue workers (POST /parts?async=true, gtp ingest --workers):  docker compose up --scale worker=4
 services:
   db:

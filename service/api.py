@@ -6,8 +6,9 @@ from fastapi import FastAPI
 
 from service.admission import Admission, HeavyRequests
 from service.limits import KeyGate, UploadLimit
+from service.openapi import install_openapi
 from service.problems import add_problem_handlers
-from service.routes import compute, grasps, health, jobs, store
+from service.routes import compute, docs, grasps, health, jobs, knowledge, store, view
 from service.settings import Settings
 from service.usecases import Service
 
@@ -22,6 +23,8 @@ def create_app(settings: Settings | None = None, service: Service | None = None)
         version="1.0",
         description="Store objects cut into superquadric parts with their grasps, and carry grasps over "
         "to new objects by part similarity. Units are metres, angles radians.",
+        docs_url=None,  # served offline by service.routes.docs
+        redoc_url=None,
     )
     app.state.service = service
     app.state.admission = Admission(s.workers, s.max_queue)
@@ -36,6 +39,9 @@ def create_app(settings: Settings | None = None, service: Service | None = None)
     app.add_middleware(UploadLimit, max_bytes=s.max_upload_bytes)
     app.add_middleware(KeyGate, key=s.api_key, protect=s.protect)
     add_problem_handlers(app)
-    for router in (health.router, store.router, compute.router, grasps.router, jobs.router):
+    routers = (health.router, store.router, compute.router, grasps.router, knowledge.router, view.router)
+    for router in (*routers, jobs.router):
         app.include_router(router)
+    docs.add_docs(app)
+    install_openapi(app)
     return app

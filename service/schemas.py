@@ -2,30 +2,73 @@
 
 from __future__ import annotations
 
-from datetime import datetime
-from typing import Any, Literal
+from datetime import UTC, datetime
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-Vec3 = list[float]
+Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+Pair = Annotated[list[Vec3], Field(min_length=2, max_length=2)]
+Rows3 = Annotated[list[Vec3], Field(min_length=3, max_length=3)]
+
+MeshFormat = Literal["stl", "obj", "ply", "off", "glb"]
+TransferMethod = Literal["gtp", "paper"]
+GraspOrigin = Literal["transferred", "adapted", "planned"]
+
+QUALITY = (
+    "antipodality in [0, 1]: with u = (c2 - c1)/|c2 - c1|, 1 - max(angle(u, -n1), angle(u, n2)) / atan(mu), "
+    "clipped at 0. Above 0 exactly when both jaws' pushes lie inside their friction cones; 1 is perfectly "
+    "antipodal"
+)
+DISTANCE = (
+    "how unlike the query part the stored part is; 0 for the same normalised solid, smaller is more alike. "
+    "The scale depends on `method`: for 'paper' it is the study's volume difference of the two "
+    "normalised superquadrics, in [0, 1]; for 'gtp' it is gtp's combined distance (that volume difference "
+    "plus size, proportion and surface-shape terms), which can exceed 1. Compare distances only within one "
+    "method"
+)
+SQ_EXAMPLE = {
+    "shape": [0.1, 1.0],
+    "scale": [0.02, 0.02, 0.06],
+    "euler": [0.0, 0.0, 0.0],
+    "rotation": [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+    "translation": [0.0, 0.0, 0.05],
+}
+GRASP_EXAMPLE = {
+    "contacts": [[-0.02, 0.0, 0.05], [0.02, 0.0, 0.05]],
+    "normals": [[-1.0, 0.0, 0.0], [1.0, 0.0, 0.0]],
+    "width": 0.04,
+    "quality": 0.97,
+}
+
+
+def _examples(*examples: dict[str, Any]) -> ConfigDict:
+    return ConfigDict(json_schema_extra={"examples": list(examples)})
 
 
 class SuperquadricOut(BaseModel):
-    shape: list[float] = Field(description="[e1, e2]")
-    scale: list[float] = Field(description="[a1, a2, a3], metres")
-    euler: list[float] = Field(description="extrinsic xyz Euler angles, radians in [0, 2 pi)")
-    rotation: list[list[float]] = Field(description="3x3 rotation by rows, part frame to mesh frame")
-    translation: Vec3
+    model_config = _examples(SQ_EXAMPLE)
+
+    shape: Annotated[list[float], Field(min_length=2, max_length=2)] = Field(
+        description="[e1, e2]: e1 the north-south (z) exponent, e2 the east-west (x-y) one; 1 is round, "
+        "near 0 square"
+    )
+    scale: Vec3 = Field(description="[a1, a2, a3]: half-extents along the part's own x, y, z, metres")
+    euler: Vec3 = Field(description="extrinsic xyz Euler angles of `rotation`, radians in [0, 2 pi)")
+    rotation: Rows3 = Field(description="3x3 rotation by rows, part frame to mesh frame")
+    translation: Vec3 = Field(description="the part's centre in the mesh frame, metres")
 
 
 Pose = list[list[float]]
 
 
 class GraspOut(BaseModel):
-    contacts: list[Vec3]
-    normals: list[Vec3]
-    width: float
-    quality: float
+    model_config = _examples(GRASP_EXAMPLE)
+
+    contacts: Pair = Field(description="the two jaw contacts [[x, y, z], [x, y, z]] on the mesh's surface, m")
+    normals: Pair = Field(description="outward unit normals of the faces the two contacts lie on")
+    width: float = Field(description="|c2 - c1|: the jaw opening this grasp needs, metres")
+    quality: float = Field(ge=0, le=1, description=QUALITY)
     pose: Pose | None = Field(
         None,
         description="v2: the gripper frame in the mesh frame, 4x4 by rows (z approach, x closing through "
@@ -42,6 +85,8 @@ GripperLabel = str | dict[str, Any] | None
 
 
 class StoredGraspOut(GraspOut):
+    model_config = _examples({**GRASP_EXAMPLE, "id": 117})
+
     id: int
     clearance: float | None = Field(
         None, description="v2: lower bound on the opened gripper's distance to the object, metres"
@@ -49,25 +94,47 @@ class StoredGraspOut(GraspOut):
     gripper: GripperLabel = Field(
         None, description="v2: the gripper the grasp was planned for: a preset name or its JSON object"
     )
+    tags: list[str] = Field(default_factory=list, description="v2: user tags of the grasp")
 
 
 class ObjectOut(BaseModel):
+    model_config = _examples(
+        {
+            "id": 3,
+            "name": "mug",
+            "category": "mug",
+            "sha256": "9f2c...",
+            "n_faces": 5120,
+            "format": "ply",
+            "watertight": True,
+            "created_at": "2026-01-01T12:00:00Z",
+        }
+    )
+
     id: int
-    name: str
+    name: str = Field(description="the name given at upload (POST /parts field `name`)")
     category: str | None
-    sha256: str
+    sha256: str = Field(description="sha256 of the uploaded bytes: the same bytes are stored once")
     n_faces: int
-    format: str
+    format: MeshFormat
     watertight: bool
-    created_at: datetime | None = None
+    created_at: datetime | None = Field(None, description="when it was stored, UTC")
+
+    @field_validator("created_at")
+    @classmethod
+    def _in_utc(cls, value: datetime | None) -> datetime | None:
+        # SQLite hands back the UTC CURRENT_TIMESTAMP without a zone; Postgres an aware time.
+        if value is None:
+            return None
+        return value.replace(tzinfo=UTC) if value.tzinfo is None else value.astimezone(UTC)
 
 
 class ObjectPartOut(BaseModel):
     id: int
-    index: int
+    index: int = Field(description="the part's position within its object")
     superquadric: SuperquadricOut
-    n_faces: int
-    n_grasps: int
+    n_faces: int = Field(description="faces of the object's mesh in this part")
+    n_grasps: int = Field(description="stored grasps of this part")
 
 
 class ObjectDetailOut(ObjectOut):
@@ -77,6 +144,11 @@ class ObjectDetailOut(ObjectOut):
 class StoredObjectOut(BaseModel):
     object: ObjectOut
     parts: list[ObjectPartOut]
+    stored_before: bool = Field(
+        False,
+        description="true when these exact bytes were already stored: the answer is the stored object "
+        "(its name and category as first given; the ones sent now are ignored) and nothing new is stored",
+    )
     warnings: list[str] = Field(
         default_factory=list, description="sentences about a usable but suspicious mesh (e.g. its unit)"
     )
@@ -88,6 +160,7 @@ class PartOut(ObjectPartOut):
 
 class PartDetailOut(PartOut):
     grasps: list[StoredGraspOut]
+    tags: list[str] = Field(default_factory=list, description="v2: user tags of the part")
 
 
 class SegmentPartOut(BaseModel):
@@ -98,7 +171,10 @@ class SegmentPartOut(BaseModel):
 
 class SegmentOut(BaseModel):
     parts: list[SegmentPartOut]
-    labels: list[int] = Field(description="part index of every face of the uploaded mesh")
+    labels: list[int] = Field(
+        description="part index of every face of the uploaded mesh, in upload order; -1 for a face gtp "
+        "dropped as degenerate (zero area) or as a duplicate of another face"
+    )
     watertight: bool
     warnings: list[str] = Field(
         default_factory=list, description="sentences about a usable but suspicious mesh (e.g. its unit)"
@@ -106,9 +182,9 @@ class SegmentOut(BaseModel):
 
 
 class PlanStats(BaseModel):
-    attempted: int
-    valid: int
-    timing_ms: dict[str, float]
+    attempted: int = Field(description="grasps tried (for /transfer: stored grasps carried over)")
+    valid: int = Field(description="of those, the ones that came out valid")
+    timing_ms: dict[str, float] = Field(description="milliseconds per stage, and 'total'")
 
 
 class RobotPlanStats(PlanStats):
@@ -186,10 +262,10 @@ class ExportOut(BaseModel):
 
 
 class MatchOut(BaseModel):
-    part_id: int
+    part_id: int = Field(description="the stored part (GET /parts/{id})")
     object_id: int
     object_name: str
-    distance: float
+    distance: float = Field(description=DISTANCE)
     size_ratio: float = Field(
         description="the stored part's size over the query part's (cube roots of volumes)"
     )
@@ -201,7 +277,12 @@ class MatchOut(BaseModel):
 
 
 class TransferPartOut(SegmentPartOut):
-    matches: list[MatchOut]
+    matches: list[MatchOut] = Field(description="the most similar stored parts, most alike first")
+
+
+class OutcomeCounts(BaseModel):
+    trials: int
+    successes: int
 
 
 class FidelityOut(BaseModel):
@@ -213,17 +294,43 @@ class FidelityOut(BaseModel):
 
 
 class TransferGraspOut(GraspOut):
-    query_part: int = Field(description="the query part both contacts lie on")
-    origin: Literal["transferred", "adapted", "planned"] = Field(
+    model_config = _examples(
+        {
+            **GRASP_EXAMPLE,
+            "query_part": 0,
+            "origin": "transferred",
+            "source_part_id": 3,
+            "source_grasp_id": 117,
+            "fidelity": {"turn_deg": 2.5, "shift_m": 0.001},
+        }
+    )
+
+    query_part: int = Field(description="index of the query part the grasp holds (both contacts lie on it)")
+    origin: GraspOrigin = Field(
         description="'transferred': carried over from source_grasp_id within 10 degrees and 1 cm of it "
         "as mapped; 'adapted': seeded by source_grasp_id but landed further away, so what was known of "
-        "the source grasp does not apply to it; 'planned': planned on the query part itself"
+        "the source grasp does not apply to it; 'planned': planned on the query part itself because "
+        "nothing stored gave enough valid grasps for this part (sources null)"
     )
     source_part_id: int | None
     source_grasp_id: int | None
     fidelity: FidelityOut | None = Field(
         description="how far the grasp moved from its source; null if planned"
     )
+    source_outcomes: OutcomeCounts | None = Field(
+        None, description="v2: trials of the source grasp and how many held; null if planned"
+    )
+    predicted_success: float | None = Field(
+        None,
+        description="v2: predicted probability the grasp holds, in [0, 1]: its robust quality on the query "
+        "as a Beta prior of strength 2, updated by the source's outcomes weighted by fidelity (1 when it "
+        "landed exactly as mapped, 0 at 10 degrees or 1 cm, 0 for adapted and planned grasps)",
+    )
+    tags: list[str] = Field(
+        default_factory=list,
+        description="v2: the source grasp's tags and its part's ('adapted' grasps: the part's only)",
+    )
+    source_category: str | None = Field(None, description="v2: the category of the source object")
 
 
 class TransferStats(PlanStats):
@@ -233,11 +340,22 @@ class TransferStats(PlanStats):
     jaw_rejected: int = Field(
         description="landed grasps whose jaws, closed along the free pose, meet other material first"
     )
+    rank_by: str | None = Field(
+        None,
+        description="v2: what ordered the grasps (predicted_success by default once sources have outcomes)",
+    )
+    source_categories: dict[str, int] = Field(
+        default_factory=dict,
+        description="v2: returned carried-over grasps per source object category ('' for none)",
+    )
+    best_source_category: str | None = Field(
+        None, description="v2: the source category of the first returned grasp; null if it was planned"
+    )
 
 
 class TransferOut(BaseModel):
     parts: list[TransferPartOut]
-    grasps: list[TransferGraspOut]
+    grasps: list[TransferGraspOut] = Field(description="valid grasps only, best first")
     stats: TransferStats
     watertight: bool
     warnings: list[str] = Field(
@@ -246,15 +364,98 @@ class TransferOut(BaseModel):
 
 
 class HealthOut(BaseModel):
-    status: str = Field(description="'ok', or 'degraded' (with status 503) when the database is unavailable")
-    database: str
+    model_config = _examples(
+        {"status": "ok", "database": "sqlite", "objects": 7, "parts": 19},
+        {
+            "status": "degraded",
+            "database": "sqlite",
+            "detail": "the database does not answer; requests that read or write will get 503 until it does",
+        },
+    )
+
+    status: Literal["ok", "degraded"] = Field(
+        description="'ok', or 'degraded' (with status 503) when the database is unavailable"
+    )
+    database: Literal["sqlite", "postgresql"]
     objects: int | None = Field(None, description="stored objects; absent when degraded")
     parts: int | None = Field(None, description="stored parts; absent when degraded")
     detail: str | None = Field(None, description="when degraded: what is wrong")
 
 
 class Problem(BaseModel):
-    type: str
-    title: str
-    status: int
-    detail: str
+    """application/problem+json (RFC 9457): every error answer."""
+
+    model_config = _examples(
+        {
+            "type": "https://gtp.dev/problems/invalid-mesh",
+            "title": "Unusable mesh",
+            "status": 422,
+            "detail": "the mesh is flat (zero volume); upload a solid object",
+        }
+    )
+
+    type: str = Field(description="a URI naming the kind of problem")
+    title: str = Field(description="a short summary of the kind of problem")
+    status: int = Field(description="the HTTP status code")
+    detail: str = Field(description="what went wrong with this request and what to change")
+
+
+PROBLEM_TEXT = {
+    401: "the write needs 'Authorization: Bearer <key>' (the server's GTP_API_KEY), or the key is wrong",
+    404: "no object or part has that id",
+    413: "the upload is over GTP_MAX_UPLOAD_BYTES",
+    415: "the mesh format is not one of stl, obj, ply, off, glb",
+    422: "a field is missing or out of range, or the mesh is empty, broken, degenerate or has too many faces",
+    503: "the server cannot answer now: every worker is busy, the request ran over its time budget, or the "
+    "database does not answer; retry after the Retry-After seconds",
+}
+
+
+def problem_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
+    """The OpenAPI `responses` of the error codes a route can give, each an application/problem+json."""
+    return {
+        code: {
+            "model": Problem,
+            "description": PROBLEM_TEXT[code],
+            "content": {"application/problem+json": {}},
+        }
+        for code in codes
+    }
+
+
+# ---- grasp knowledge (v2) -------------------------------------------------------------------------
+class GraspDetailOut(StoredGraspOut):
+    part_id: int
+    object_id: int
+    outcomes: OutcomeCounts
+    success_estimate: float = Field(
+        description="posterior mean of success: Beta prior of strength 2 with mean the robust quality "
+        "(0.5 when unknown), updated by the outcomes"
+    )
+
+
+class OutcomeIn(BaseModel):
+    success: bool = Field(strict=True, description="the grasp held")
+    source: str = Field(min_length=1, max_length=100, description="'robot', 'simulation', a dataset's name")
+    note: str | None = Field(None, max_length=2000)
+
+
+class TagsIn(BaseModel):
+    tags: list[str] = Field(max_length=32, description="words such as 'handle', 'pour', 'avoid'")
+
+
+class TagsOut(BaseModel):
+    tags: list[str]
+
+
+class RefusedOut(BaseModel):
+    index: int
+    reason: str
+
+
+class ImportOut(BaseModel):
+    grasp_ids: list[int | None] = Field(description="per given grasp, in order: its id, null if refused")
+    stored: int = Field(description="grasps newly stored")
+    existing: int = Field(description="given poses equal to a stored grasp of the object (labels added)")
+    outcomes: int = Field(description="labels recorded as outcomes")
+    refused: list[RefusedOut]

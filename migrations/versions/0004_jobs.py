@@ -1,12 +1,11 @@
 """jobs: queued stores of a mesh, run by `gtp worker` over the broker (GTP_BROKER_URL)
 
 Revision ID: 0004
-Revises: 0002
+Revises: 0003
 Create Date: 2024-08-01
 
 The job's state lives here, not in the broker, so it survives a broker restart and every replica sees
 it. The mesh bytes wait in the row until the job ends; the broker message carries only the job id.
-(0003 is added in parallel; at merge this revision is re-pointed to follow it.)
 """
 
 from __future__ import annotations
@@ -15,7 +14,7 @@ import sqlalchemy as sa
 from alembic import op
 
 revision = "0004"
-down_revision = "0002"
+down_revision = "0003"
 branch_labels = None
 depends_on = None
 

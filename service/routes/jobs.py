@@ -13,8 +13,7 @@ from pydantic import BaseModel, Field
 from service import jobs, views
 from service.deps import Svc, read_upload
 from service.grippers import resolve_gripper
-from service.problems import PROBLEMS
-from service.schemas import Problem
+from service.schemas import Problem, problem_responses
 from service.store.models import JobRow
 
 router = APIRouter(tags=["jobs"])
@@ -67,14 +66,29 @@ def _utc(moment: datetime) -> datetime:
     return moment if moment.tzinfo is not None else moment.replace(tzinfo=UTC)
 
 
-@router.get("/jobs/{job_id}", response_model=JobOut, responses=PROBLEMS)
+@router.get(
+    "/jobs/{job_id}",
+    response_model=JobOut,
+    summary="A queued store's state and progress",
+    responses={
+        **problem_responses(404, 422, 503),
+        404: problem_responses(404)[404] | {"description": "no job has that id"},
+    },
+)
 def get_job(svc: Svc, job_id: JobId) -> dict:
     """A queued store: its state, progress, and the stored object's id or the problem once it ended."""
     return job_view(jobs.get_job(svc, job_id))
 
 
 def submit_parts(
-    svc: Svc, request: Request, mesh: UploadFile, file_format: str | None, *, name: str, **fields: object
+    svc: Svc,
+    request: Request,
+    mesh: UploadFile,
+    file_format: str | None,
+    *,
+    name: str,
+    category: str | None,
+    **fields: object,
 ) -> JSONResponse:
     """POST /parts?async=true: 202 with the job (and Location), or 200 with the stored object.
 
@@ -83,7 +97,6 @@ def submit_parts(
     gripper, width = fields.pop("gripper"), fields.pop("gripper_width")
     resolve_gripper(gripper, width)  # type: ignore[arg-type]
     data, fmt = read_upload(svc, mesh, file_format)
-    category = fields.pop("category")
     params = {**fields, "gripper": gripper, "gripper_width": width}
     submission = jobs.submit_store(
         svc,
@@ -95,10 +108,11 @@ def submit_parts(
         params=params,  # type: ignore[arg-type]
     )
     if submission.stored is not None:
-        body = {**views.stored_object_view(submission.stored.row), "warnings": []}
+        body = {**views.stored_object_view(submission.stored.row), "stored_before": True, "warnings": []}
         if submission.job is not None:
             body["job"] = job_view(submission.job)
-        return JSONResponse(jsonable_encoder(body), status_code=200)
+        location = f"/objects/{submission.stored.row.id}"
+        return JSONResponse(jsonable_encoder(body), status_code=200, headers={"Location": location})
     assert submission.job is not None
     location = f"/jobs/{submission.job.id}"
     return JSONResponse(
