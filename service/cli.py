@@ -148,14 +148,29 @@ def _serve(args: argparse.Namespace) -> int:
         )
     if settings.auto_migrate and not args.no_migrate:
         _migrate(settings)
+    level = settings.log_level.lower()
+    banner = f"gtp serving at http://{args.host}:{args.port} (API docs at /docs, viewer at /view)"
+    if args.workers > 1:
+        _share_cores(args.workers)
+        print(banner, file=sys.stderr, flush=True)
+        # Each process builds its own app from the environment (the factory), with its own pool and index.
+        factory = "service.api:create_app"
+        uvicorn.run(
+            factory, factory=True, workers=args.workers, host=args.host, port=args.port, log_level=level
+        )
+        return 0
     app = create_app(settings)
-    print(
-        f"gtp serving at http://{args.host}:{args.port} (API docs at /docs, viewer at /view)",
-        file=sys.stderr,
-        flush=True,
-    )
-    uvicorn.run(app, host=args.host, port=args.port, log_level=settings.log_level.lower())
+    print(banner, file=sys.stderr, flush=True)
+    uvicorn.run(app, host=args.host, port=args.port, log_level=level)
     return 0
+
+
+def _share_cores(processes: int) -> None:
+    """GTP_WORKERS counts per process: unless set, the cores are split between the processes, so N
+    processes compute as many heavy requests at once (and hold as much memory) as one did."""
+    import os
+
+    os.environ.setdefault("GTP_WORKERS", str(max(1, (os.cpu_count() or 1) // processes)))
 
 
 def add_serve_command(subparsers: Subparsers) -> None:
@@ -163,7 +178,19 @@ def add_serve_command(subparsers: Subparsers) -> None:
     parser.add_argument("--host", default="127.0.0.1", help="interface to listen on")
     parser.add_argument("--port", type=int, default=8000, help="port to listen on")
     parser.add_argument("--no-migrate", action="store_true", help="do not apply pending migrations first")
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=_cores(),
+        help="server processes (by default one per core); each holds its own memory",
+    )
     parser.set_defaults(func=_serve)
+
+
+def _cores() -> int:
+    import os
+
+    return os.cpu_count() or 1
 
 
 # ---- db -----------------------------------------------------------------------------------------
@@ -223,6 +250,8 @@ def _ingest(args: argparse.Namespace) -> int:
     )
     settings = _settings()
     _ready_database(settings, create=True)
+    if args.workers:
+        return _ingest_queued(settings, files, args)
     service = _service(settings)
     stored = skipped = failed = 0
     try:
@@ -259,6 +288,61 @@ def _ingest(args: argparse.Namespace) -> int:
     return 1 if failed else 0
 
 
+def _ingest_queued(settings: Settings, files: list[Path], args: argparse.Namespace) -> int:
+    """`gtp ingest --workers`: every mesh queued as a job, then a progress bar over the jobs."""
+    from tqdm import tqdm
+
+    from service.errors import ServiceError
+    from service.jobs import follow_jobs, submit_store
+    from service.queue import JobQueue
+    from service.usecases import mesh_format
+
+    if not settings.broker_url:
+        raise CliError(
+            "--workers needs GTP_BROKER_URL (e.g. redis://127.0.0.1:6379/0); set it, or leave out --workers"
+        )
+    params = {
+        "grasps_per_part": args.grasps_per_part or settings.grasps_per_part,
+        "mu": args.mu,
+        "gripper": args.gripper,
+        "gripper_width": args.gripper_width,
+    }
+    service, sender = _service(settings), JobQueue(settings)
+    job_ids, skipped, failed = [], 0, 0
+    try:
+        for path in files:
+            fields = {"name": path.stem, "category": args.category, "params": params}
+            try:
+                sub = submit_store(service, sender, path.read_bytes(), mesh_format(path.name, None), **fields)
+            except ServiceError as error:
+                failed += 1
+                print(f"not queued {path.name}: {error.detail}", file=sys.stderr)
+                continue
+            skipped += int(sub.stored is not None)
+            if sub.stored is None and sub.job is not None:
+                job_ids.append(sub.job.id)
+        names = {}
+        with tqdm(total=len(job_ids), desc="jobs", unit="job", disable=args.no_progress) as bar:
+
+            def show(rows: list) -> None:
+                ended = [r for r in rows if r.state in ("done", "failed")]
+                for r in ended:
+                    if r.state == "failed" and r.id not in names:
+                        tqdm.write(f"failed {r.name}: {(r.problem or {}).get('detail')}", file=sys.stderr)
+                    names[r.id] = r.state
+                bar.n = len(ended)
+                bar.set_postfix(running=sum(r.state == "running" for r in rows), refresh=False)
+                bar.refresh()
+
+            rows = follow_jobs(service, job_ids, show) if job_ids else []
+    finally:
+        service.close()
+    done = sum(r.state == "done" for r in rows)
+    failed += len(rows) - done
+    print(f"{done} stored by workers, {skipped} already stored, {failed} refused, of {len(files)} mesh files")
+    return 1 if failed else 0
+
+
 def add_ingest_command(subparsers: Subparsers) -> None:
     parser = subparsers.add_parser(
         "ingest", help="store every mesh in a folder, skipping those already stored (migrates first)"
@@ -276,6 +360,11 @@ def add_ingest_command(subparsers: Subparsers) -> None:
     parser.add_argument("--gripper-width", type=float, default=None, help=_WIDTH_HELP)
     parser.add_argument("--mu", type=float, default=0.5, help="friction coefficient")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar (for logs and CI)")
+    parser.add_argument(
+        "--workers",
+        action="store_true",
+        help="queue every mesh as a job for `gtp worker` processes (GTP_BROKER_URL) and follow them",
+    )
     parser.set_defaults(func=_ingest)
 
 
@@ -588,6 +677,43 @@ def add_simulate_command(subparsers: Subparsers) -> None:
     parser.set_defaults(func=simulate)
 
 
+# ---- worker -------------------------------------------------------------------------------------
+def _resend_lost_jobs(settings: Settings) -> None:
+    from service.jobs import resend_lost_jobs
+    from service.queue import JobQueue
+
+    service = _service(settings)
+    try:
+        resend_lost_jobs(service, JobQueue(settings))
+    finally:
+        service.close()
+
+
+def add_worker_command(subparsers: Subparsers) -> None:
+    """`gtp worker [--concurrency N]`: run queued jobs (POST /parts?async=true, gtp ingest --workers)."""
+
+    def worker(args: argparse.Namespace) -> int:
+        from service.queue import run_worker
+
+        settings = _settings()
+        if not settings.broker_url:
+            raise CliError("set GTP_BROKER_URL (e.g. redis://127.0.0.1:6379/0) to run a worker")
+        if settings.auto_migrate and not args.no_migrate:
+            _migrate(settings)
+        _resend_lost_jobs(settings)
+        run_worker(settings, args.concurrency, loglevel=settings.log_level.upper())
+        return 0
+
+    parser = subparsers.add_parser(
+        "worker", help="run queued store jobs from GTP_BROKER_URL (start as many as you like, anywhere)"
+    )
+    parser.add_argument(
+        "--concurrency", type=int, default=_cores(), help="jobs run at once (by default one per core)"
+    )
+    parser.add_argument("--no-migrate", action="store_true", help="do not apply pending migrations first")
+    parser.set_defaults(func=worker)
+
+
 SUBCOMMANDS: list[Callable[[Subparsers], None]] = [
     add_serve_command,
     add_db_command,
@@ -599,6 +725,7 @@ SUBCOMMANDS: list[Callable[[Subparsers], None]] = [
     add_eval_command,
     add_export_command,
     add_simulate_command,
+    add_worker_command,
 ]
 
 
