@@ -9,10 +9,9 @@ import numpy as np
 import trimesh
 
 from gtp.budget import check_budget
+from gtp.defaults import DEFAULT_GRIPPER_WIDTH, DEFAULT_MU
 from gtp.rays import RayCaster, sample_surface
 
-DEFAULT_GRIPPER_WIDTH = 0.085
-DEFAULT_MU = 0.5
 # Jaw 1 pushes along its inward normal tilted by at most this fraction of the friction cone: the
 # sampler proposes near-antipodal pairs and the quality metric scores what the mesh gives back.
 _CONE_FRACTION = 0.1

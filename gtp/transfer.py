@@ -9,12 +9,12 @@ import trimesh
 
 from gtp import tol
 from gtp.budget import check_budget
+from gtp.defaults import METHODS
 from gtp.grasps import DEFAULT_GRIPPER_WIDTH, DEFAULT_MU, Grasps, close_jaws, perpendicular_basis
 from gtp.rays import RayCaster
 from gtp.registration import PartAlignment, align_parts
 from gtp.superquadric import Superquadric
 
-METHODS = ("paper", "gtp")
 # gtp's transfer. Landing: rings of jaw axes tried around the moved axis (radians, each ring with
 # _REFINE_AZIMUTHS directions); the largest turn from the moved axis a landed grasp may take; steps of
 # turning the axis towards the contact normals' bisector; landings that are not faithful and at least

@@ -144,11 +144,10 @@ def run_store_job(service: Service, job_id: str) -> str:
     log.info("job %s: storing %r (attempt %d)", job_id, name, job.attempts)
     try:
         _report_progress(service, job_id)(0.05, "reading")
-        loaded = usecases.read_mesh(service, data, file_format)
-        stored = usecases.store_object(
+        stored, _ = usecases.store_upload(
             service,
             data,
-            loaded,
+            file_format,
             name=name,
             category=category,
             progress=_report_progress(service, job_id),

@@ -24,6 +24,7 @@ import trimesh
 from sqlalchemy.orm import Session
 
 from gtp import tol
+from gtp.defaults import DEFAULT_METHOD
 from gtp.grasps import DEFAULT_MU, Grasps, assign_grasps
 from gtp.gripper import Gripper
 from gtp.knowledge import AVOID_TAG, fidelity_weight, predicted_success
@@ -42,7 +43,6 @@ from service.grippers import resolve_gripper
 from service.store import repositories
 from service.usecases import Service
 
-DEFAULT_METHOD = "gtp"
 # Every query part gets at least this many valid grasps, and a response at least
 # min(max_grasps, MIN_GRASPS_PER_RESPONSE): where transfer falls short, grasps planned on the part
 # top it up (origin 'planned', never counted in attempted / valid).

@@ -16,9 +16,17 @@ import numpy as np
 import trimesh
 from sqlalchemy.exc import IntegrityError
 
+from gtp.budget import BudgetExceeded
+from gtp.catalog import demo_catalog
+from gtp.grasps import DEFAULT_MU
 from gtp.meshio import LoadedMesh, MeshError, UnsupportedFormat, load_mesh, normalise_format
+from gtp.robot_grasps import plan_part_robot_grasps, plan_robot_grasps
+from gtp.segmentation import segment_mesh
+from gtp.similarity import N_BYTES, occupancy_bits
+from gtp.simulation import SimulationUnavailable
 from service.admission import SingleFlight
 from service.errors import InvalidMesh, NotFound, PayloadTooLarge, UnsupportedMediaType
+from service.grippers import gripper_label, resolve_gripper
 from service.part_index import PartIndex
 from service.problems import as_service_error
 from service.settings import Settings
@@ -51,7 +59,6 @@ class Service:
 
     @classmethod
     def from_settings(cls, settings: Settings | None = None) -> Service:
-        from gtp.similarity import N_BYTES
 
         settings = settings or Settings()
         db = Database(
@@ -95,14 +102,12 @@ def read_mesh(service: Service, data: bytes, file_format: str) -> LoadedMesh:
 # ---- segmentation and direct planning -----------------------------------------------------------
 def segment(service: Service, mesh: trimesh.Trimesh) -> Segmentation:
     """The mesh's parts, seeded by the service's seed."""
-    from gtp.segmentation import segment_mesh
 
     return segment_mesh(mesh, seed=service.settings.seed)
 
 
 def plan(service: Service, mesh: trimesh.Trimesh, n: int, *, gripper: Gripper, mu: float) -> RobotPlanResult:
     """RobotPlanResult of direct planning of n robust, collision-free grasps on the whole mesh."""
-    from gtp.robot_grasps import plan_robot_grasps
 
     rng = np.random.default_rng(service.settings.seed)
     return plan_robot_grasps(mesh, n, gripper, mu, rng=rng)
@@ -175,9 +180,6 @@ def _compute_and_store(
     gripper: Gripper | str | None,
     progress: Progress,
 ) -> StoredObject:
-    from gtp.robot_grasps import plan_part_robot_grasps
-    from gtp.similarity import occupancy_bits
-    from service.grippers import gripper_label, resolve_gripper
 
     gripper = resolve_gripper(gripper, gripper_width)
 
@@ -236,8 +238,7 @@ def _compute_and_store(
 def _simulate_stored(service: Service, object_id: int, mu: float) -> None:
     """GTP_SIMULATE: shake-test the new object's grasps, after the write. The object stays stored when
     the simulation cannot run or runs out of time; the log says so and `gtp simulate` catches up."""
-    from gtp.budget import BudgetExceeded
-    from gtp.simulation import SimulationUnavailable
+    # Imported here: service.simulate builds on this module's Service (a top-level import is circular).
     from service.simulate import simulate_object
 
     try:
@@ -302,30 +303,49 @@ def health(service: Service) -> dict[str, object]:
     return {"status": "ok", "database": service.db.kind, "objects": n_objects, "parts": n_parts}
 
 
+def store_upload(
+    service: Service,
+    data: bytes,
+    file_format: str,
+    *,
+    name: str,
+    category: str | None,
+    grasps_per_part: int,
+    mu: float,
+    gripper: Gripper | str | None = None,
+    gripper_width: float | None = None,
+    progress: Progress | None = None,
+) -> tuple[StoredObject, LoadedMesh]:
+    """Read uploaded mesh bytes and store the object: the one sequence behind POST /parts, the job
+    queue, `gtp demo`, `gtp ingest` and `gtp eval`. Returns the stored object and the cleaned mesh."""
+    loaded = read_mesh(service, data, file_format)
+    stored = store_object(
+        service, data, loaded, name=name, category=category, grasps_per_part=grasps_per_part,
+        gripper_width=gripper_width, mu=mu, gripper=gripper, progress=progress,
+    )  # fmt: skip
+    return stored, loaded
+
+
 # ---- bulk loading -------------------------------------------------------------------------------
 def load_demo(service: Service, gripper: Gripper | str | None = None) -> list[StoredObject]:
     """Store the demo catalog through the same path as POST /parts; nothing new on a re-run.
 
     gripper: the one its grasps are planned for (default robotiq-2f85, 0.085 opening).
     """
-    from gtp.catalog import demo_catalog
 
     stored = []
     for item in demo_catalog():
-        data = export_ply(item.mesh)
-        loaded = read_mesh(service, data, "ply")
-        stored.append(
-            store_object(
-                service,
-                data,
-                loaded,
-                name=item.name,
-                category=item.category,
-                grasps_per_part=service.settings.grasps_per_part,
-                mu=0.5,
-                gripper=gripper,
-            )
+        done, _ = store_upload(
+            service,
+            export_ply(item.mesh),
+            "ply",
+            name=item.name,
+            category=item.category,
+            grasps_per_part=service.settings.grasps_per_part,
+            mu=DEFAULT_MU,
+            gripper=gripper,
         )
+        stored.append(done)
     return stored
 
 

@@ -30,7 +30,7 @@ from service.settings import Settings
 from service.store import repositories
 from service.store.migrate import upgrade
 from service.transfer import transfer_mesh
-from service.usecases import LoadedMesh, Service, read_mesh, store_object
+from service.usecases import LoadedMesh, Service, store_upload
 
 ROOT = Path(__file__).resolve().parents[2]
 # Object groups the summaries are given for, in report order; "all" pools every object.
@@ -150,12 +150,12 @@ def _store_all(service: Service, objects: list[EvalObject], protocol: Protocol, 
     stored = _Stored({}, {}, {}, {}, {}, {}, {})
     for obj in objects:
         bar.set_postfix_str(f"store {obj.name}")
-        stored.loaded[obj.name] = read_mesh(service, obj.data, obj.file_format)
         t0 = time.perf_counter()
-        row = store_object(
-            service, obj.data, stored.loaded[obj.name], name=obj.name, category=obj.category,
+        done, stored.loaded[obj.name] = store_upload(
+            service, obj.data, obj.file_format, name=obj.name, category=obj.category,
             grasps_per_part=protocol.grasps_per_part, gripper_width=protocol.gripper_width, mu=protocol.mu,
-        ).row  # fmt: skip
+        )  # fmt: skip
+        row = done.row
         score = {"store_ms": (time.perf_counter() - t0) * 1e3}
         if obj.face_labels is not None and obj.labelled_mesh is not None:
             score.update(_segmentation_score(obj, protocol.seed))

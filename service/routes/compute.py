@@ -6,6 +6,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, Form
 
+from gtp.defaults import DEFAULT_METHOD, DEFAULT_MU
 from service import transfer, usecases, views
 from service.deps import (
     HEAVY,
@@ -42,7 +43,7 @@ def post_grasps(
     n: Annotated[int, Form(ge=1, le=4096)] = 64,
     gripper: GripperField = None,
     gripper_width: WidthField = None,
-    mu: MuField = 0.5,
+    mu: MuField = DEFAULT_MU,
     rank_by: RankByField = "quality",
     file_format: FormatField = None,
 ) -> dict:
@@ -61,7 +62,7 @@ def post_transfer(
     max_grasps: Annotated[int, Form(ge=1, le=10_000)] = 100,
     gripper: GripperField = None,
     gripper_width: WidthField = None,
-    mu: MuField = 0.5,
+    mu: MuField = DEFAULT_MU,
     rank_by: TransferRankByField = None,
     exclude_object_id: ExcludedIds = None,
     method: Annotated[
@@ -70,7 +71,7 @@ def post_transfer(
             description="'gtp' (default): parts aligned by surface registration, jaws landed and "
             "re-optimised for antipodality; 'paper': the study's superquadric-frame transfer"
         ),
-    ] = "gtp",
+    ] = DEFAULT_METHOD,
     file_format: FormatField = None,
     task: TaskField = None,
 ) -> dict:

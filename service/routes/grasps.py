@@ -6,6 +6,7 @@ from typing import Annotated, Literal
 
 from fastapi import APIRouter, File, Query, Response, UploadFile
 
+from gtp.defaults import DEFAULT_MU
 from gtp.gripper import DEFAULT_GRIPPER, PRESETS
 from service import export, views
 from service.deps import (
@@ -54,7 +55,7 @@ def post_evaluate(
     poses: PosesField = None,
     gripper: GripperField = None,
     gripper_width: WidthField = None,
-    mu: MuField = 0.5,
+    mu: MuField = DEFAULT_MU,
     file_format: FormatField = None,
 ) -> dict:
     """Score given gripper poses on the mesh: contacts where the jaws close, collision, qualities, valid."""

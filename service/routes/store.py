@@ -7,6 +7,7 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, Form, Query, Request, Response
 from fastapi.responses import JSONResponse
 
+from gtp.defaults import DEFAULT_MU
 from service import usecases, views
 from service.deps import (
     HEAVY,
@@ -23,7 +24,7 @@ from service.deps import (
     PartId,
     Svc,
     WidthField,
-    load_upload,
+    read_upload,
     require_key,
 )
 from service.grippers import resolve_gripper
@@ -71,7 +72,7 @@ def post_parts(
     grasps_per_part: Annotated[int, Form(ge=0, le=1024)] = 64,
     gripper: GripperField = None,
     gripper_width: WidthField = None,
-    mu: MuField = 0.5,
+    mu: MuField = DEFAULT_MU,
     file_format: FormatField = None,
     async_query: AsyncQuery = False,
     async_field: AsyncField = False,
@@ -87,11 +88,11 @@ def post_parts(
         }
         return submit_parts(svc, request, mesh, file_format, name=name, category=category or None, **fields)
     hand = resolve_gripper(gripper, gripper_width)
-    data, loaded = load_upload(svc, mesh, file_format)
-    stored = usecases.store_object(
+    data, fmt = read_upload(svc, mesh, file_format)
+    stored, loaded = usecases.store_upload(
         svc,
         data,
-        loaded,
+        fmt,
         name=name,
         category=category or None,
         grasps_per_part=grasps_per_part,

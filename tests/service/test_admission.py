@@ -14,6 +14,7 @@ from hostile_inputs import box, export, soup
 from sample_meshes import capsule
 
 import gtp.segmentation
+import service.usecases
 from service.api import create_app
 from service.settings import Settings
 
@@ -126,7 +127,8 @@ def test_identical_concurrent_uploads_compute_once(make_client, monkeypatch) -> 
         calls.append(1)
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(gtp.segmentation, "segment_mesh", counting)
+    # Counted where the store looks it up.
+    monkeypatch.setattr(service.usecases, "segment_mesh", counting)
     client = make_client(workers=4, max_queue=4)
     data = export(capsule(), "stl")
     barrier = threading.Barrier(4)
