@@ -18,6 +18,7 @@ import io
 import json
 from typing import Any
 
+import h5py
 import numpy as np
 
 from service.errors import NotFound
@@ -67,7 +68,6 @@ def export_json(service: Service, object_id: int) -> dict[str, Any]:
 
 def export_acronym(service: Service, object_id: int) -> bytes:
     """The object's posed grasps as the bytes of an HDF5 file in the ACRONYM layout (module docstring)."""
-    import h5py
 
     row, stored, _ = _load(service, object_id)
     posed = np.isfinite(stored.pose).all(axis=(1, 2))

@@ -11,6 +11,7 @@ import json
 from dataclasses import dataclass
 from typing import Any
 
+import h5py
 import numpy as np
 import trimesh
 from sqlalchemy.exc import IntegrityError
@@ -160,7 +161,6 @@ def _is_matrix(pose: Any) -> bool:
 
 
 def _parse_hdf5(data: bytes) -> LabelledPoses:
-    import h5py
 
     try:
         with h5py.File(io.BytesIO(data), "r") as f:
