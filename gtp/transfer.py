@@ -25,6 +25,8 @@ _REFINE_AZIMUTHS = 8
 _MAX_TURN = 0.7
 _BISECTOR_STEPS = 3
 _GOOD_QUALITY = 0.9
+# In metres, unlike the mesh-relative tolerances of gtp.tol: how far jaws may slide is a property of the
+# gripper's pads and of the fidelity limits (FAITHFUL_SHIFT_M), both physical sizes, not of the mesh's.
 _MAX_SHIFT = 0.005
 _RESIDUAL_SLACK = 1.5
 # Fidelity: a landed grasp is faithful to its stored grasp (mapped through the part alignment) when
