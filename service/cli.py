@@ -241,7 +241,7 @@ def add_demo_command(subparsers: Subparsers) -> None:
 def _ingest(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from gtp.meshio import SUPPORTED_FORMATS
+    from gtp.meshfile import SUPPORTED_FORMATS
     from service.errors import ServiceError
     from service.usecases import sha256_of, store_upload, stored_sha256s
 
@@ -388,7 +388,7 @@ def _remote(args: argparse.Namespace, call: str, **fields: Any) -> dict[str, Any
     return result.raw
 
 
-def _local_mesh(service: Any, args: argparse.Namespace) -> Any:  # -> gtp.meshio.LoadedMesh
+def _local_mesh(service: Any, args: argparse.Namespace) -> Any:  # -> gtp.meshfile.LoadedMesh
     from service.usecases import mesh_format, read_mesh
 
     path = _mesh_file(args.file)

@@ -9,7 +9,7 @@ from typing import Annotated, Literal
 from fastapi import Depends, File, Form, Path, Query, Request, UploadFile
 from pydantic import AfterValidator, Field
 
-from gtp.meshio import LoadedMesh
+from gtp.meshfile import LoadedMesh
 from service import usecases
 from service.errors import PayloadTooLarge
 from service.limits import check_key

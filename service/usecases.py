@@ -19,7 +19,7 @@ from sqlalchemy.exc import IntegrityError
 from gtp.budget import BudgetExceeded
 from gtp.catalog import demo_catalog
 from gtp.grasps import DEFAULT_MU
-from gtp.meshio import LoadedMesh, MeshError, UnsupportedFormat, load_mesh, normalise_format
+from gtp.meshfile import LoadedMesh, MeshError, UnsupportedFormat, load_mesh, normalise_format
 from gtp.robot_grasps import plan_part_robot_grasps, plan_robot_grasps
 from gtp.segmentation import segment_mesh
 from gtp.similarity import N_BYTES, occupancy_bits

@@ -11,7 +11,7 @@ import numpy as np
 import trimesh
 
 from gtp.catalog import demo_catalog
-from gtp.meshio import SUPPORTED_FORMATS
+from gtp.meshfile import SUPPORTED_FORMATS
 from service.evaluation.split import CATALOG, set_of
 from service.usecases import export_ply
 

@@ -1,4 +1,4 @@
-"""gtp.meshio: the per-face map back to the upload, scene instancing counted before flattening, ASCII
+"""gtp.meshfile: the per-face map back to the upload, scene instancing counted before flattening, ASCII
 STL, and the unit warnings."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ import pytest
 import trimesh
 from hostile_inputs import box, export, instancing_bomb, with_flipped_faces
 
-from gtp.meshio import MeshError, load_mesh
+from gtp.meshfile import MeshError, load_mesh
 
 
 def _messy() -> tuple[np.ndarray, np.ndarray]:

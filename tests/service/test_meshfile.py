@@ -1,4 +1,4 @@
-"""gtp.meshio: what uploads load, what they are refused with, and what the loaded mesh looks like."""
+"""gtp.meshfile: what uploads load, what they are refused with, and what the loaded mesh looks like."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ import trimesh
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gtp.meshio import SUPPORTED_FORMATS, MeshError, UnsupportedFormat, load_mesh
+from gtp.meshfile import SUPPORTED_FORMATS, MeshError, UnsupportedFormat, load_mesh
 
 LIMIT = 10_000
 
@@ -135,7 +135,7 @@ def test_inverted_winding_is_fixed_to_point_outward() -> None:
     assert np.all(outward > 0)
 
 
-def test_meshio_imports_nothing_of_the_service() -> None:
-    source = open(os.path.join(os.path.dirname(__file__), "..", "..", "gtp", "meshio.py")).read()
+def test_meshfile_imports_nothing_of_the_service() -> None:
+    source = open(os.path.join(os.path.dirname(__file__), "..", "..", "gtp", "meshfile.py")).read()
     for forbidden in ("fastapi", "sqlalchemy", "service", "starlette"):
         assert f"import {forbidden}" not in source and f"from {forbidden}" not in source
