@@ -121,21 +121,25 @@ def rank_candidates(
     top_k: int,
     spans: list[np.ndarray] | None = None,
     gripper_width: float = np.inf,
+    candidate_d2: np.ndarray | None = None,
 ) -> list[RankedPart]:
     """gtp's top_k of a shortlist, best first; RankedPart.index points into `candidates`.
 
     candidates      : (superquadric, (n_s, 3) surface sample) of each shortlisted stored part
     volume_distance : (c,) float the study's distance to each; ids: (c,) int their ids (tie-break)
     spans           : optional (g_i, 3) float jaw spans (c2 - c1) of each candidate's grasps
+    candidate_d2    : optional (c, D2_BINS) float their shape distributions, computed when not given
     """
     if not candidates:
         return []
+    if candidate_d2 is None:
+        candidate_d2 = np.stack([shape_distribution(points) for _, points in candidates])
     combined = combined_distance(
         np.asarray(volume_distance, dtype=np.float64),
         query,
         [sq for sq, _ in candidates],
         shape_distribution(query_points),
-        np.stack([shape_distribution(points) for _, points in candidates]),
+        np.asarray(candidate_d2, dtype=np.float64),
     )
     order = np.lexsort((np.asarray(ids), combined))
     chosen = rank_by_alignment(

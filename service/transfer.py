@@ -132,6 +132,7 @@ class _StoredPart:
     object_id: int
     object_name: str
     points: np.ndarray
+    d2: np.ndarray  # (D2_BINS,) stored shape distribution
 
 
 @dataclass(frozen=True)
@@ -332,6 +333,7 @@ def _load_sources(session: Session, part_ids: set[int]) -> dict[int, _StoredPart
             row.object_id,
             row.object.name,
             repositories.points_of(row),
+            repositories.shape_distribution_of(row),
         )
     return stored
 
@@ -360,6 +362,7 @@ def _rank(
             top_k,
             [_spans(stored[i].grasps) for i, _ in present],
             gripper_width,
+            candidate_d2=np.stack([stored[i].d2 for i, _ in present]) if present else None,
         )
         ranked.append([_Ranked(present[r.index][0], r.score, r.alignment, r.fit_share) for r in chosen])
     return ranked

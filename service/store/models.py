@@ -1,11 +1,14 @@
-"""Tables: objects, their parts (superquadric, occupancy bits, faces, sample points), and grasps."""
+"""Tables: objects, their parts (superquadric, occupancy bits, surface sample, D2), and grasps."""
 
 from __future__ import annotations
 
 from datetime import datetime
 
+import numpy as np
 import sqlalchemy as sa
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
+
+from service.store.packing import GRASP_RECORD, poses_of
 
 NAMING = {
     "ix": "ix_%(column_0_label)s",
@@ -44,10 +47,12 @@ class ObjectRow(Base):
 class PartRow(Base):
     """One part of a stored object.
 
-    rotation     : 9 floats, world_from_part by rows
-    occupancy    : gtp.similarity.N_BYTES packed bits used for ranking
-    face_indices : int32 bytes, the object's faces in this part
-    points       : float32 bytes, (n, 3) surface sample of the part
+    rotation           : 9 floats, world_from_part by rows
+    occupancy          : gtp.similarity.N_BYTES packed bits used for ranking
+    points             : float32 bytes, (n, 3) surface sample of the part, n <= packing.STORED_POINTS
+    shape_distribution : float64 bytes, (gtp.similarity.D2_BINS,) D2 histogram of the full sample
+    gripper            : the gripper its grasps were planned for: a preset name, or the custom
+                         gripper's JSON (null for grasps stored before v2)
     """
 
     __tablename__ = "parts"
@@ -66,8 +71,9 @@ class PartRow(Base):
     n_faces: Mapped[int]
     n_grasps: Mapped[int]
     occupancy: Mapped[bytes] = mapped_column(sa.LargeBinary)
-    face_indices: Mapped[bytes] = mapped_column(sa.LargeBinary)
     points: Mapped[bytes] = mapped_column(sa.LargeBinary)
+    shape_distribution: Mapped[bytes] = mapped_column(sa.LargeBinary)
+    gripper: Mapped[str | None] = mapped_column(sa.Text)
 
     object: Mapped[ObjectRow] = relationship(back_populates="parts")
     grasps: Mapped[list[GraspRow]] = relationship(
@@ -76,12 +82,11 @@ class PartRow(Base):
 
 
 class GraspRow(Base):
-    """One stored grasp of a part: contacts and normals as 6 floats each (jaw 1 then jaw 2).
+    """One stored grasp of a part: its id, and its arrays packed in one record (service.store.packing).
 
-    pose           : 16 floats, the 4x4 mesh_from_gripper pose by rows (null for grasps stored before v2)
-    robust_quality : probability of force closure under noise (gtp.robust), null before v2
-    clearance      : lower bound on the opened gripper's distance to the object, metres, null before v2
-    gripper        : the gripper planned for: a preset name, or the custom gripper's JSON
+    The properties read the record as the columns it replaced did: contacts and normals as 6 floats
+    (jaw 1 then jaw 2), pose as 16 floats by rows, None where a grasp stored before v2 has no pose,
+    robust quality or clearance; gripper is the part's.
     """
 
     __tablename__ = "grasps"
@@ -89,14 +94,51 @@ class GraspRow(Base):
 
     id: Mapped[int] = mapped_column(primary_key=True)
     part_id: Mapped[int] = mapped_column(sa.ForeignKey("parts.id", ondelete="CASCADE"), index=True)
-    contacts: Mapped[list[float]] = mapped_column(sa.JSON)
-    normals: Mapped[list[float]] = mapped_column(sa.JSON)
-    faces: Mapped[list[int]] = mapped_column(sa.JSON)
-    width: Mapped[float] = mapped_column(sa.Float)
-    quality: Mapped[float] = mapped_column(sa.Float)
-    pose: Mapped[list[float] | None] = mapped_column(sa.JSON(none_as_null=True))
-    robust_quality: Mapped[float | None] = mapped_column(sa.Float)
-    clearance: Mapped[float | None] = mapped_column(sa.Float)
-    gripper: Mapped[str | None] = mapped_column(sa.Text)
+    data: Mapped[bytes] = mapped_column(sa.LargeBinary)
 
     part: Mapped[PartRow] = relationship(back_populates="grasps")
+
+    @property
+    def record(self) -> np.void:
+        return np.frombuffer(self.data, dtype=GRASP_RECORD)[0]
+
+    @property
+    def contacts(self) -> list[float]:
+        return self.record["contacts"].ravel().tolist()
+
+    @property
+    def normals(self) -> list[float]:
+        return self.record["normals"].ravel().tolist()
+
+    @property
+    def faces(self) -> list[int]:
+        return self.record["faces"].tolist()
+
+    @property
+    def width(self) -> float:
+        return float(self.record["width"])
+
+    @property
+    def quality(self) -> float:
+        return float(self.record["quality"])
+
+    @property
+    def pose(self) -> list[float] | None:
+        pose = poses_of(np.frombuffer(self.data, dtype=GRASP_RECORD))[0]
+        return None if np.isnan(pose).any() else pose.ravel().tolist()
+
+    @property
+    def robust_quality(self) -> float | None:
+        return _value(self.record["robust_quality"])
+
+    @property
+    def clearance(self) -> float | None:
+        return _value(self.record["clearance"])
+
+    @property
+    def gripper(self) -> str | None:
+        return self.part.gripper
+
+
+def _value(x: np.floating) -> float | None:
+    return None if np.isnan(x) else float(x)

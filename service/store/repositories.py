@@ -7,10 +7,12 @@ from dataclasses import dataclass
 
 import numpy as np
 import sqlalchemy as sa
-from sqlalchemy.orm import Session, defer, selectinload
+from sqlalchemy.orm import Session, contains_eager, defer, selectinload
 
 from gtp.grasps import Grasps
+from gtp.similarity import shape_distribution
 from gtp.superquadric import Superquadric
+from service.store import packing
 from service.store.models import GraspRow, ObjectRow, PartRow
 
 
@@ -18,8 +20,9 @@ from service.store.models import GraspRow, ObjectRow, PartRow
 class NewPart:
     """A part to store with its k grasps.
 
-    face_indices   : (f_p,) int faces of the object in this part
-    points         : (n_p, 3) float surface sample
+    face_indices   : (f_p,) int faces of the object in this part (counted, not stored)
+    points         : (n_p, 3) float surface sample (its D2 histogram and at most
+                     packing.STORED_POINTS of it are stored)
     occupancy      : (N_BYTES,) uint8 packed occupancy bits
     pose           : (k, 4, 4) float mesh_from_gripper poses of the grasps, or None (not stored)
     robust_quality : (k,) float, clearance : (k,) float, or None
@@ -89,24 +92,7 @@ def insert_object(
         name=name, category=category, sha256=sha256, format=format, n_faces=n_faces, watertight=watertight
     )
     for part in parts:
-        sq = part.superquadric
-        row.parts.append(
-            PartRow(
-                index=int(part.index),
-                e1=float(sq.shape[0]),
-                e2=float(sq.shape[1]),
-                a1=float(sq.scale[0]),
-                a2=float(sq.scale[1]),
-                a3=float(sq.scale[2]),
-                rotation=sq.rotation.ravel().tolist(),
-                translation=sq.translation.tolist(),
-                n_faces=int(len(part.face_indices)),
-                n_grasps=len(part.grasps),
-                occupancy=np.ascontiguousarray(part.occupancy, dtype=np.uint8).tobytes(),
-                face_indices=np.ascontiguousarray(part.face_indices, dtype=np.int32).tobytes(),
-                points=np.ascontiguousarray(part.points, dtype=np.float32).tobytes(),
-            )
-        )
+        row.parts.append(_part_row(part))
     session.add(row)
     session.flush()
     # Grasps go in as one multi-row INSERT rather than one ORM object each: the write lock is held for
@@ -119,21 +105,36 @@ def insert_object(
     return row
 
 
+def _part_row(part: NewPart) -> PartRow:
+    """The parts table row of a new part (its grasps go in separately)."""
+    sq = part.superquadric
+    points = np.asarray(part.points, dtype=np.float32)
+    return PartRow(
+        index=int(part.index),
+        e1=float(sq.shape[0]),
+        e2=float(sq.shape[1]),
+        a1=float(sq.scale[0]),
+        a2=float(sq.scale[1]),
+        a3=float(sq.scale[2]),
+        rotation=sq.rotation.ravel().tolist(),
+        translation=sq.translation.tolist(),
+        n_faces=int(len(part.face_indices)),
+        n_grasps=len(part.grasps),
+        occupancy=np.ascontiguousarray(part.occupancy, dtype=np.uint8).tobytes(),
+        points=packing.sample_points(points).tobytes(),
+        # Of the sample as stored before (float32), so ranking sees the histogram it always computed.
+        shape_distribution=shape_distribution(points).astype("<f8").tobytes(),
+        gripper=part.gripper,
+    )
+
+
 def _grasp_rows(part: NewPart, part_id: int) -> list[dict]:
     """The grasps table rows of a new part's grasps."""
-    g, k = part.grasps, len(part.grasps)
-    columns: dict[str, list] = {
-        "contacts": g.contacts.reshape(-1, 6).tolist(),
-        "normals": g.normals.reshape(-1, 6).tolist(),
-        "faces": g.faces.reshape(-1, 2).tolist(),
-        "width": g.width.tolist(),
-        "quality": g.quality.tolist(),
-        "pose": [None] * k if part.pose is None else part.pose.reshape(-1, 16).tolist(),
-        "robust_quality": [None] * k if part.robust_quality is None else part.robust_quality.tolist(),
-        "clearance": [None] * k if part.clearance is None else part.clearance.tolist(),
-        "gripper": [part.gripper] * k,
-    }
-    return [{"part_id": part_id, **{name: values[i] for name, values in columns.items()}} for i in range(k)]
+    g = part.grasps
+    records = packing.pack_grasps(
+        g.contacts, g.normals, g.faces, g.width, g.quality, part.pose, part.robust_quality, part.clearance
+    )
+    return [{"part_id": part_id, "data": record.tobytes()} for record in records]
 
 
 def list_objects(session: Session, *, limit: int, offset: int) -> list[ObjectRow]:
@@ -205,12 +206,11 @@ def load_occupancy(
     if skip is not None and len(skip):
         known = set(skip.tolist())
         rows = [r for r in rows if r.id not in known]
-    bits = np.zeros((len(rows), n_bytes), dtype=np.uint8)
-    for i, row in enumerate(rows):
-        bits[i] = np.frombuffer(row.occupancy, dtype=np.uint8)
+    # One join of the blobs and one frombuffer: a copy per row costs seconds at 10^6 parts.
+    bits = np.frombuffer(b"".join([r.occupancy for r in rows]), dtype=np.uint8).reshape(-1, n_bytes)
     return OccupancyTable(
-        part_ids=np.array([r.id for r in rows], dtype=np.int64),
-        object_ids=np.array([r.object_id for r in rows], dtype=np.int64),
+        part_ids=np.fromiter((r.id for r in rows), dtype=np.int64, count=len(rows)),
+        object_ids=np.fromiter((r.object_id for r in rows), dtype=np.int64, count=len(rows)),
         bits=bits,
     )
 
@@ -227,12 +227,20 @@ def grasps_of(row: PartRow) -> tuple[Grasps, np.ndarray]:
     """The part's stored grasps and (k,) int their ids."""
     if not row.grasps:
         return Grasps.empty(), np.zeros(0, dtype=np.int64)
-    contacts = np.array([g.contacts for g in row.grasps], dtype=np.float64).reshape(-1, 2, 3)
-    normals = np.array([g.normals for g in row.grasps], dtype=np.float64).reshape(-1, 2, 3)
-    quality = np.array([g.quality for g in row.grasps], dtype=np.float64)
-    faces = np.array([g.faces for g in row.grasps], dtype=np.int64).reshape(-1, 2)
-    ids = np.array([g.id for g in row.grasps], dtype=np.int64)
-    return Grasps(contacts=contacts, normals=normals, quality=quality, faces=faces), ids
+    return _grasps_of(packing.unpack_grasps([g.data for g in row.grasps])), _ids_of(row.grasps)
+
+
+def _grasps_of(records: np.ndarray) -> Grasps:
+    return Grasps(
+        contacts=records["contacts"].astype(np.float64),
+        normals=records["normals"].astype(np.float64),
+        quality=records["quality"].astype(np.float64),
+        faces=records["faces"].astype(np.int64),
+    )
+
+
+def _ids_of(rows: Sequence[GraspRow]) -> np.ndarray:
+    return np.fromiter((g.id for g in rows), dtype=np.int64, count=len(rows))
 
 
 def object_grasps(session: Session, object_id: int) -> StoredGrasps:
@@ -242,6 +250,7 @@ def object_grasps(session: Session, object_id: int) -> StoredGrasps:
         .join(PartRow)
         .where(PartRow.object_id == object_id)
         .order_by(PartRow.index, GraspRow.id)
+        .options(contains_eager(GraspRow.part).load_only(PartRow.id, PartRow.gripper))
     )
     return stored_grasps_of(list(session.scalars(query)))
 
@@ -251,35 +260,29 @@ def stored_grasps_of(rows: Sequence[GraspRow]) -> StoredGrasps:
     if not rows:
         empty = np.zeros(0, dtype=np.int64)
         return StoredGrasps(empty, empty, Grasps.empty(), np.zeros((0, 4, 4)), np.zeros(0), [])
-    contacts = np.array([g.contacts for g in rows], dtype=np.float64).reshape(-1, 2, 3)
-    normals = np.array([g.normals for g in rows], dtype=np.float64).reshape(-1, 2, 3)
-    quality = np.array([g.quality for g in rows], dtype=np.float64)
-    faces = np.array([g.faces for g in rows], dtype=np.int64).reshape(-1, 2)
-    nan16 = [np.nan] * 16
-    pose = np.array([g.pose if g.pose is not None else nan16 for g in rows], dtype=np.float64)
-    robust = np.array([np.nan if g.robust_quality is None else g.robust_quality for g in rows])
+    records = packing.unpack_grasps([g.data for g in rows])
     return StoredGrasps(
-        part_ids=np.array([g.part_id for g in rows], dtype=np.int64),
-        ids=np.array([g.id for g in rows], dtype=np.int64),
-        grasps=Grasps(contacts=contacts, normals=normals, quality=quality, faces=faces),
-        pose=pose.reshape(-1, 4, 4),
-        robust_quality=robust,
+        part_ids=np.fromiter((g.part_id for g in rows), dtype=np.int64, count=len(rows)),
+        ids=_ids_of(rows),
+        grasps=_grasps_of(records),
+        pose=packing.poses_of(records),
+        robust_quality=records["robust_quality"].astype(np.float64),
         grippers=[g.gripper for g in rows],
     )
 
 
-def face_indices_of(row: PartRow) -> np.ndarray:
-    """(f_p,) int faces of the stored object in this part."""
-    return np.frombuffer(row.face_indices, dtype=np.int32).astype(np.int64)
-
-
 def points_of(row: PartRow) -> np.ndarray:
-    """(n_p, 3) float stored surface sample of the part."""
+    """(n_p, 3) float stored surface sample of the part (n_p <= packing.STORED_POINTS)."""
     return np.frombuffer(row.points, dtype=np.float32).reshape(-1, 3).astype(np.float64)
 
 
+def shape_distribution_of(row: PartRow) -> np.ndarray:
+    """(D2_BINS,) float the part's D2 histogram (gtp.similarity.shape_distribution), stored at insert."""
+    return np.frombuffer(row.shape_distribution, dtype="<f8").astype(np.float64)
+
+
 def _blobs_deferred() -> tuple:
-    return defer(PartRow.face_indices), defer(PartRow.points), defer(PartRow.occupancy)
+    return defer(PartRow.points), defer(PartRow.occupancy), defer(PartRow.shape_distribution)
 
 
 def _parts_without_blobs():  # type: ignore[no-untyped-def]

@@ -1,0 +1,148 @@
+"""Bytes per stored part, all-in (tables, indexes, TOAST), on SQLite and Postgres.
+
+Loads the demo catalog (64 grasps per part, as `gtp demo`) into a fresh database, then copies its
+rows (reflected, so the script runs on any schema revision) until about --parts parts are stored,
+and prints table + index bytes per part. Postgres is used when --postgres names a server URL
+(a database gtp_bench_storage_<pid> is created there and dropped afterwards).
+
+    .venv/bin/python bench/bench_storage.py --parts 2000
+    .venv/bin/python bench/bench_storage.py --parts 2000 --postgres postgresql+psycopg://postgres@127.0.0.1:5432/postgres
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import sqlalchemy as sa
+from _common import header, parser, table
+
+TABLES = ("objects", "parts", "grasps")
+
+
+def load_demo_catalog(url: str) -> None:
+    """Migrate url and store the demo catalog through the service, 64 grasps per part."""
+    from service.settings import Settings
+    from service.store.migrate import upgrade
+    from service.usecases import Service, load_demo
+
+    upgrade(url)
+    service = Service.from_settings(Settings(database_url=url, grasps_per_part=64))
+    try:
+        load_demo(service)
+    finally:
+        service.close()
+
+
+def replicate(engine: sa.Engine, n_parts: int) -> int:
+    """Copy the stored objects (with parts and grasps) until at least n_parts parts; the count stored."""
+    meta = sa.MetaData()
+    meta.reflect(engine, only=TABLES)
+    objects, parts, grasps = (meta.tables[t] for t in TABLES)
+    with engine.begin() as db:
+        base_objects = [dict(r._mapping) for r in db.execute(sa.select(objects))]
+        base_parts = [dict(r._mapping) for r in db.execute(sa.select(parts))]
+        base_grasps = [dict(r._mapping) for r in db.execute(sa.select(grasps))]
+    copies = max(0, -(-n_parts // max(len(base_parts), 1)) - 1)
+    top = {t.name: _max_id(engine, t) for t in (objects, parts, grasps)}
+    for copy in range(1, copies + 1):
+        shift = {name: copy * value for name, value in top.items()}
+        new_objects = [
+            {**o, "id": o["id"] + shift["objects"], "sha256": f"{copy:08d}{o['sha256'][8:]}"}
+            for o in base_objects
+        ]
+        new_parts = [
+            {**p, "id": p["id"] + shift["parts"], "object_id": p["object_id"] + shift["objects"]}
+            for p in base_parts
+        ]
+        new_grasps = [
+            {**g, "id": g["id"] + shift["grasps"], "part_id": g["part_id"] + shift["parts"]}
+            for g in base_grasps
+        ]
+        with engine.begin() as db:
+            db.execute(objects.insert(), new_objects)
+            db.execute(parts.insert(), new_parts)
+            db.execute(grasps.insert(), new_grasps)
+    with engine.connect() as db:
+        return int(db.scalar(sa.select(sa.func.count()).select_from(parts)) or 0)
+
+
+def _max_id(engine: sa.Engine, t: sa.Table) -> int:
+    with engine.connect() as db:
+        return int(db.scalar(sa.select(sa.func.max(t.c.id))) or 0)
+
+
+def table_bytes(engine: sa.Engine) -> dict[str, int]:
+    """Bytes on disk of each table with its indexes (and TOAST on Postgres)."""
+    with engine.connect() as db:
+        if engine.dialect.name == "postgresql":
+            return {
+                t: int(db.scalar(sa.text("SELECT pg_total_relation_size(:t)"), {"t": t}) or 0) for t in TABLES
+            }
+        rows = db.execute(
+            sa.text("SELECT name, tbl_name FROM sqlite_master WHERE type IN ('table', 'index')")
+        )
+        owner = {name: tbl for name, tbl in rows}
+        sizes = dict.fromkeys(TABLES, 0)
+        for name, size in db.execute(sa.text("SELECT name, SUM(pgsize) FROM dbstat GROUP BY name")):
+            if owner.get(name) in sizes:
+                sizes[owner[name]] += int(size)
+        return sizes
+
+
+def measure(url: str, n_parts: int) -> list[str]:
+    load_demo_catalog(url)
+    engine = sa.create_engine(url)
+    try:
+        stored = replicate(engine, n_parts)
+        if engine.dialect.name == "postgresql":
+            with engine.connect().execution_options(isolation_level="AUTOCOMMIT") as db:
+                db.execute(sa.text("VACUUM ANALYZE"))
+        sizes = table_bytes(engine)
+    finally:
+        engine.dispose()
+    per = {t: sizes[t] / stored for t in TABLES}
+    return [
+        engine.dialect.name,
+        str(stored),
+        *(f"{per[t] / 1000:.2f}" for t in TABLES),
+        f"{(per['parts'] + per['grasps']) / 1000:.2f}",
+        f"{sum(per.values()) / 1000:.2f}",
+    ]
+
+
+def _postgres_database(server_url: str) -> tuple[str, sa.Engine, str]:
+    name = f"gtp_bench_storage_{os.getpid()}"
+    admin = sa.create_engine(server_url, isolation_level="AUTOCOMMIT")
+    with admin.connect() as db:
+        db.execute(sa.text(f"CREATE DATABASE {name}"))
+    return (
+        sa.engine.make_url(server_url).set(database=name).render_as_string(hide_password=False),
+        admin,
+        name,
+    )
+
+
+def main() -> None:
+    p = parser(__doc__)
+    p.add_argument("--parts", type=int, default=2000, help="parts to store (copies of the demo catalog)")
+    p.add_argument("--postgres", default=None, help="SQLAlchemy URL of a Postgres server (any database)")
+    args = p.parse_args()
+    header("bench_storage: bytes per part, 64 grasps per part, table + indexes (+ TOAST)")
+    rows = []
+    with tempfile.TemporaryDirectory() as folder:
+        rows.append(measure(f"sqlite:///{Path(folder) / 'storage.db'}", args.parts))
+    if args.postgres:
+        url, admin, name = _postgres_database(args.postgres)
+        try:
+            rows.append(measure(url, args.parts))
+        finally:
+            with admin.connect() as db:
+                db.execute(sa.text(f"DROP DATABASE IF EXISTS {name} WITH (FORCE)"))
+            admin.dispose()
+    table(rows, ["database", "parts", "objects KB", "parts KB", "grasps KB", "parts+grasps KB", "all-in KB"])
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,81 @@
+"""How a stored grasp's arrays and a part's surface sample are packed into bytes.
+
+One grasp is one fixed-size little-endian record (GRASP_RECORD, 148 bytes) in `grasps.data`, where it
+used to be three JSON strings and five columns (~330 bytes). Precision: the contacts, which transfer
+carries over, and the quality, which orders grasps, stay float64, so transfers and orderings are
+bit-for-bit those of the JSON rows. The normals, width, robust quality, clearance and pose are only
+reported (GET /parts/{id}, export) and are float32: within 6e-8 of the planned value, far below any
+mesh's or gripper's tolerance. A pose's last row is always (0, 0, 0, 1) and is not stored; NaN marks
+a field a grasp stored before v2 does not have.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from gtp.registration import MAX_ALIGN_POINTS, subsample
+
+GRASP_RECORD = np.dtype(
+    [
+        ("contacts", "<f8", (2, 3)),
+        ("quality", "<f8"),
+        ("normals", "<f4", (2, 3)),
+        ("faces", "<i4", (2,)),
+        ("width", "<f4"),
+        ("robust_quality", "<f4"),
+        ("clearance", "<f4"),
+        ("pose", "<f4", (3, 4)),
+    ]
+)
+# Alignment (gtp.registration) never uses more surface points than this, evenly spaced through the
+# sample; storing exactly that subsample keeps every alignment, and so every transfer, unchanged.
+STORED_POINTS = MAX_ALIGN_POINTS
+_LAST_ROW = np.array([0.0, 0.0, 0.0, 1.0])
+
+
+def pack_grasps(
+    contacts: np.ndarray,
+    normals: np.ndarray,
+    faces: np.ndarray,
+    width: np.ndarray,
+    quality: np.ndarray,
+    pose: np.ndarray | None = None,
+    robust_quality: np.ndarray | None = None,
+    clearance: np.ndarray | None = None,
+) -> np.ndarray:
+    """(k,) GRASP_RECORD records of k grasps; `.tobytes()` of one record is a grasps.data value.
+
+    contacts, normals : (k, 2, 3) float; faces : (k, 2) int; width, quality : (k,) float
+    pose : (k, 4, 4) float or None; robust_quality, clearance : (k,) float or None (stored as NaN)
+    """
+    k = len(quality)
+    records = np.zeros(k, dtype=GRASP_RECORD)
+    records["contacts"] = np.reshape(contacts, (k, 2, 3))
+    records["quality"] = quality
+    records["normals"] = np.reshape(normals, (k, 2, 3))
+    records["faces"] = np.reshape(faces, (k, 2))
+    records["width"] = width
+    records["robust_quality"] = np.nan if robust_quality is None else robust_quality
+    records["clearance"] = np.nan if clearance is None else clearance
+    records["pose"] = np.nan if pose is None else np.reshape(pose, (k, 4, 4))[:, :3, :]
+    return records
+
+
+def unpack_grasps(blobs: list[bytes]) -> np.ndarray:
+    """(k,) GRASP_RECORD records of k grasps.data values, in order (one join, no loop over fields)."""
+    return np.frombuffer(b"".join(blobs), dtype=GRASP_RECORD)
+
+
+def poses_of(records: np.ndarray) -> np.ndarray:
+    """(k, 4, 4) float64 poses of the records, NaN where a grasp has none."""
+    k = len(records)
+    pose = np.full((k, 4, 4), np.nan)
+    pose[:, :3, :] = records["pose"]
+    posed = ~np.isnan(records["pose"]).any(axis=(1, 2))
+    pose[posed, 3, :] = _LAST_ROW
+    return pose
+
+
+def sample_points(points: np.ndarray) -> np.ndarray:
+    """(min(n, STORED_POINTS), 3) float32 the part's stored surface sample of its (n, 3) points."""
+    return np.ascontiguousarray(subsample(np.asarray(points), STORED_POINTS), dtype=np.float32)
