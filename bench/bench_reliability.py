@@ -94,6 +94,7 @@ def _new_parts(n_parts: int, per_part: int):  # -> list[repositories.NewPart]
 def _insert_one_orm_object_per_grasp(session, parts, sha256: str) -> None:
     """The insert POST /parts used before: one GraspRow per grasp through the ORM unit of work."""
     from service.store.models import GraspRow, ObjectRow, PartRow
+    from service.store.packing import pack_grasps
 
     row = ObjectRow(name="b", category=None, sha256=sha256, format="ply", n_faces=100, watertight=True)
     for part in parts:
@@ -102,15 +103,10 @@ def _insert_one_orm_object_per_grasp(session, parts, sha256: str) -> None:
             index=part.index, e1=1.0, e2=1.0, a1=0.02, a2=0.02, a3=0.02,
             rotation=sq.rotation.ravel().tolist(), translation=sq.translation.tolist(), n_faces=100,
             n_grasps=len(g), occupancy=b"\0" * 512,
-            face_indices=b"", points=b"",
+            points=b"", shape_distribution=b"",
         )  # fmt: skip
-        part_row.grasps = [
-            GraspRow(contacts=c, normals=n, faces=f, width=w, quality=q)
-            for c, n, f, w, q in zip(
-                g.contacts.reshape(-1, 6).tolist(), g.normals.reshape(-1, 6).tolist(),
-                g.faces.tolist(), g.width.tolist(), g.quality.tolist(), strict=True,
-            )
-        ]  # fmt: skip
+        records = pack_grasps(g.contacts, g.normals, g.faces, g.width, g.quality)
+        part_row.grasps = [GraspRow(data=record.tobytes()) for record in records]
         row.parts.append(part_row)
     session.add(row)
     session.flush()

@@ -237,9 +237,13 @@ def delete_object(service: Service, object_id: int) -> None:
     service.index.forget_object(object_id)
 
 
-def list_parts(service: Service, *, limit: int, offset: int, category: str | None) -> list[PartRow]:
+def list_parts(
+    service: Service, *, limit: int, offset: int, category: str | None, after_id: int = 0
+) -> list[PartRow]:
     with service.db.read() as session:
-        return repositories.list_parts(session, limit=limit, offset=offset, category=category)
+        return repositories.list_parts(
+            session, limit=limit, offset=offset, category=category, after_id=after_id
+        )
 
 
 def get_part(service: Service, part_id: int) -> PartRow:

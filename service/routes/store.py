@@ -4,11 +4,12 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Depends, Form, Query, Response
+from fastapi import APIRouter, Depends, Form, Query, Request, Response
 
 from service import usecases, views
 from service.deps import (
     HEAVY,
+    MAX_ID,
     CategoryField,
     CategoryQuery,
     FormatField,
@@ -96,12 +97,19 @@ def delete_object(svc: Svc, object_id: ObjectId) -> Response:
 @router.get("/parts", response_model=list[PartOut])
 def get_parts(
     svc: Svc,
+    request: Request,
+    response: Response,
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
     offset: Offset = 0,
     category: CategoryQuery = None,
+    after_id: Annotated[int, Query(ge=0, le=MAX_ID, description="only parts with a larger id")] = 0,
 ) -> list[dict]:
-    """Stored parts by id, optionally only those of objects of one category."""
-    rows = usecases.list_parts(svc, limit=limit, offset=offset, category=category)
+    """Stored parts by id, optionally only those of objects of one category. A full page carries
+    `Link: <...>; rel="next"`, the same query from after its last id (keyset paging, no count)."""
+    rows = usecases.list_parts(svc, limit=limit, offset=offset, category=category, after_id=after_id)
+    if len(rows) == limit:
+        following = request.url.remove_query_params("offset").include_query_params(after_id=rows[-1].id)
+        response.headers["Link"] = f'<{following}>; rel="next"'
     return [views.part_view(r) for r in rows]
 
 

@@ -86,7 +86,8 @@ class GraspRow(Base):
 
     The properties read the record as the columns it replaced did: contacts and normals as 6 floats
     (jaw 1 then jaw 2), pose as 16 floats by rows, None where a grasp stored before v2 has no pose,
-    robust quality or clearance; gripper is the part's.
+    robust quality or clearance; gripper is the part's. Float32 fields come back as the shortest
+    decimal that is the same float32 (0.97, not 0.9700000286).
     """
 
     __tablename__ = "grasps"
@@ -108,7 +109,7 @@ class GraspRow(Base):
 
     @property
     def normals(self) -> list[float]:
-        return self.record["normals"].ravel().tolist()
+        return _decimals(self.record["normals"])
 
     @property
     def faces(self) -> list[int]:
@@ -116,7 +117,7 @@ class GraspRow(Base):
 
     @property
     def width(self) -> float:
-        return float(self.record["width"])
+        return _decimals(self.record["width"])[0]
 
     @property
     def quality(self) -> float:
@@ -125,7 +126,7 @@ class GraspRow(Base):
     @property
     def pose(self) -> list[float] | None:
         pose = poses_of(np.frombuffer(self.data, dtype=GRASP_RECORD))[0]
-        return None if np.isnan(pose).any() else pose.ravel().tolist()
+        return None if np.isnan(pose).any() else _decimals(pose.astype(np.float32))
 
     @property
     def robust_quality(self) -> float | None:
@@ -141,4 +142,9 @@ class GraspRow(Base):
 
 
 def _value(x: np.floating) -> float | None:
-    return None if np.isnan(x) else float(x)
+    return None if np.isnan(x) else _decimals(x)[0]
+
+
+def _decimals(values: np.ndarray | np.floating) -> list[float]:
+    """The float32 values as the shortest decimals that round-trip (numpy's str of a float32)."""
+    return [float(str(v)) for v in np.ravel(values)]

@@ -161,8 +161,11 @@ def count_rows(session: Session) -> tuple[int, int]:
 
 
 # ---- parts --------------------------------------------------------------------------------------
-def list_parts(session: Session, *, limit: int, offset: int, category: str | None) -> list[PartRow]:
-    query = sa.select(PartRow).options(*_blobs_deferred()).order_by(PartRow.id)
+def list_parts(
+    session: Session, *, limit: int, offset: int, category: str | None, after_id: int = 0
+) -> list[PartRow]:
+    """Parts by id, from after after_id (keyset: an index range, however deep the page)."""
+    query = sa.select(PartRow).options(*_blobs_deferred()).where(PartRow.id > after_id).order_by(PartRow.id)
     if category is not None:
         query = query.join(ObjectRow).where(ObjectRow.category == category)
     return list(session.scalars(query.limit(limit).offset(offset)))
@@ -172,7 +175,7 @@ def get_part(session: Session, part_id: int) -> PartRow | None:
     query = (
         sa.select(PartRow)
         .where(PartRow.id == part_id)
-        .options(*_blobs_deferred(), selectinload(PartRow.grasps))
+        .options(*_blobs_deferred(), _grasps_with_their_part())
     )
     return session.scalars(query).one_or_none()
 
@@ -184,7 +187,7 @@ def get_parts_with_grasps(session: Session, part_ids: Sequence[int]) -> dict[int
     query = (
         sa.select(PartRow)
         .where(PartRow.id.in_([int(i) for i in part_ids]))
-        .options(selectinload(PartRow.grasps), selectinload(PartRow.object))
+        .options(_grasps_with_their_part(), selectinload(PartRow.object))
     )
     return {row.id: row for row in session.scalars(query)}
 
@@ -287,3 +290,8 @@ def _blobs_deferred() -> tuple:
 
 def _parts_without_blobs():  # type: ignore[no-untyped-def]
     return selectinload(ObjectRow.parts).options(*_blobs_deferred())
+
+
+def _grasps_with_their_part():  # type: ignore[no-untyped-def]
+    # A grasp's gripper is its part's: the back-reference is set from the identity map, no query.
+    return selectinload(PartRow.grasps).selectinload(GraspRow.part)

@@ -78,6 +78,25 @@ def test_parts_list_filters_by_category_and_pages(client, capsule_stl) -> None:
     assert client.get("/parts", params={"category": "nothing"}).json() == []
 
 
+def test_parts_pages_by_keyset_with_a_link_to_the_next_page(client, capsule_stl) -> None:
+    post_parts(client, capsule_stl, name="a")
+    post_parts(client, sm.export(sm.box(), "stl"), name="b")
+    everything = client.get("/parts").json()
+    assert "link" not in client.get("/parts").headers  # not a full page: nothing follows
+    seen, url, pages = [], "/parts?limit=1", 0
+    while url:
+        response = client.get(url)
+        assert response.status_code == 200 and "x-total-count" not in response.headers
+        seen += response.json()
+        link = response.headers.get("link")
+        url = link[link.index("<") + 1 : link.index(">")] if link else ""
+        assert not link or link.endswith('; rel="next"')
+        pages += 1
+    assert seen == everything and pages in (len(everything), len(everything) + 1)
+    after = client.get("/parts", params={"after_id": everything[0]["id"]}).json()
+    assert after == everything[1:]
+
+
 def test_part_detail_has_its_grasps_with_ids(client, capsule_stl) -> None:
     stored = post_parts(client, capsule_stl, gripper_width=0.06).json()
     part = max(stored["parts"], key=lambda p: p["n_grasps"])

@@ -1,0 +1,146 @@
+"""Migration 0005 (packed storage) on a database holding 0002 rows: every part and grasp survives."""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+import sqlalchemy as sa
+from alembic import command
+from sqlalchemy.orm import Session
+
+from gtp.registration import subsample
+from gtp.similarity import N_BYTES, shape_distribution
+from service.store import repositories
+from service.store.migrate import alembic_config, upgrade
+from service.store.packing import STORED_POINTS
+
+
+@pytest.fixture()
+def empty_url(tmp_path: Path) -> Iterator[str]:
+    """A database of its own, empty: a SQLite file, or a fresh database beside GTP_TEST_DATABASE_URL's."""
+    base = os.environ.get("GTP_TEST_DATABASE_URL")
+    if not base or base.startswith("sqlite"):
+        yield f"sqlite:///{tmp_path / 'migration.db'}"
+        return
+    url = sa.make_url(base)
+    name = f"{url.database}_mig{os.getpid()}"
+    admin = sa.create_engine(url, isolation_level="AUTOCOMMIT")
+    with admin.connect() as db:
+        db.execute(sa.text(f"CREATE DATABASE {name}"))
+    try:
+        yield url.set(database=name).render_as_string(hide_password=False)
+    finally:
+        with admin.connect() as db:
+            db.execute(sa.text(f"DROP DATABASE IF EXISTS {name} WITH (FORCE)"))
+        admin.dispose()
+
+
+def _insert_0002_rows(engine: sa.Engine, points: np.ndarray) -> list[dict]:
+    """One object, one part (points, face indices) and three grasps as 0002 stored them; the grasps."""
+    rng = np.random.default_rng(3)
+    poses = np.tile(np.eye(4), (3, 1, 1))
+    poses[:, :3, :] += rng.normal(scale=0.01, size=(3, 3, 4))  # a pose's last row is always 0 0 0 1
+    grasps = [
+        {
+            "id": 7 + 3 * i,  # ids with gaps, as deletes leave them
+            "contacts": rng.normal(size=6).tolist(),
+            "normals": rng.normal(size=6).tolist(),
+            "faces": [int(i), int(i) + 5],
+            "width": float(rng.uniform(0.01, 0.08)),
+            "quality": float(rng.uniform()),
+            # the first grasp predates v2: no pose, robust quality, clearance or gripper
+            "pose": None if i == 0 else json.dumps(poses[i].ravel().tolist()),
+            "robust_quality": None if i == 0 else 0.97,
+            "clearance": None if i == 0 else 0.004,
+            "gripper": None if i == 0 else "franka",
+        }
+        for i in range(3)
+    ]
+    part = {
+        "id": 5, "object_id": 2, "index": 0, "e1": 0.5, "e2": 1.0, "a1": 0.01, "a2": 0.02, "a3": 0.05,
+        "rotation": json.dumps(np.eye(3).ravel().tolist()), "translation": json.dumps([0.0, 0.0, 0.1]),
+        "n_faces": 3, "n_grasps": 3, "occupancy": bytes(range(256)) * (N_BYTES // 256),
+        "face_indices": np.arange(3, dtype=np.int32).tobytes(), "points": points.astype(np.float32).tobytes(),
+    }  # fmt: skip
+    with engine.begin() as db:
+        db.execute(
+            sa.text(
+                "INSERT INTO objects (id, name, sha256, format, n_faces, watertight) "
+                "VALUES (2, 'mug', 'ab', 'stl', 3, true)"
+            )
+        )
+        columns = ", ".join(f'"{k}"' for k in part)
+        db.execute(
+            sa.text(f"INSERT INTO parts ({columns}) VALUES ({', '.join(':' + k for k in part)})"), part
+        )
+        rows = [{**g, "contacts": json.dumps(g["contacts"]), "normals": json.dumps(g["normals"]),
+                 "faces": json.dumps(g["faces"])} for g in grasps]  # fmt: skip
+        db.execute(
+            sa.text(
+                "INSERT INTO grasps (id, part_id, contacts, normals, faces, width, quality, pose, "
+                "robust_quality, clearance, gripper) VALUES (:id, 5, :contacts, :normals, :faces, "
+                ":width, :quality, :pose, :robust_quality, :clearance, :gripper)"
+            ),
+            rows,
+        )
+    return grasps
+
+
+def test_upgrade_from_0002_keeps_every_part_and_grasp(empty_url: str) -> None:
+    upgrade(empty_url, "0002")
+    engine = sa.create_engine(empty_url)
+    points = np.random.default_rng(0).normal(size=(1000, 3)) * [0.01, 0.02, 0.05]
+    before = _insert_0002_rows(engine, points)
+    upgrade(empty_url)
+    try:
+        with Session(engine) as session:
+            row = repositories.get_parts_with_grasps(session, [5])[5]
+            grasps, ids = repositories.grasps_of(row)
+            stored = repositories.object_grasps(session, 2)
+            stored_points = repositories.points_of(row)
+            d2 = repositories.shape_distribution_of(row)
+            columns = {c["name"]: c["type"] for c in sa.inspect(session.connection()).get_columns("grasps")}
+            part_columns = {c["name"] for c in sa.inspect(session.connection()).get_columns("parts")}
+    finally:
+        engine.dispose()
+    assert ids.tolist() == [g["id"] for g in before] == stored.ids.tolist()
+    # Contacts (what transfer carries over) and quality come back exactly; the rest within float32.
+    assert np.array_equal(grasps.contacts.reshape(-1, 6), [g["contacts"] for g in before])
+    assert np.array_equal(grasps.quality, [g["quality"] for g in before])
+    np.testing.assert_allclose(grasps.normals.reshape(-1, 6), [g["normals"] for g in before], rtol=1e-6)
+    assert grasps.faces.tolist() == [g["faces"] for g in before]
+    assert np.isnan(stored.pose[0]).all() and np.isnan(stored.robust_quality[0])
+    for i in (1, 2):
+        np.testing.assert_allclose(stored.pose[i].ravel(), json.loads(before[i]["pose"]), atol=1e-7)
+    assert stored.robust_quality[1:] == pytest.approx([0.97, 0.97])
+    assert stored.grippers == ["franka"] * 3  # the part's label
+    # The part: a bounded point sample, alignment's own, and the D2 ranking computed from all points.
+    full = points.astype(np.float32).astype(np.float64)
+    assert len(stored_points) == STORED_POINTS
+    assert np.array_equal(stored_points, subsample(full, STORED_POINTS))
+    assert np.array_equal(d2, shape_distribution(full))
+    # Structural: no JSON left for grasp arrays, no unread face indices.
+    assert set(columns) == {"id", "part_id", "data"}
+    assert "face_indices" not in part_columns
+
+
+def test_downgrade_to_0002_gives_back_the_grasp_columns(empty_url: str) -> None:
+    upgrade(empty_url, "0002")
+    engine = sa.create_engine(empty_url)
+    before = _insert_0002_rows(engine, np.random.default_rng(1).normal(size=(50, 3)))
+    upgrade(empty_url)
+    command.downgrade(alembic_config(empty_url), "0002")
+    try:
+        with engine.connect() as db:
+            rows = db.execute(sa.text("SELECT id, contacts, pose, gripper FROM grasps ORDER BY id")).all()
+    finally:
+        engine.dispose()
+    assert [r.id for r in rows] == [g["id"] for g in before]
+    contacts = [json.loads(r.contacts) if isinstance(r.contacts, str) else r.contacts for r in rows]
+    assert contacts == [g["contacts"] for g in before]
+    assert rows[0].pose is None and [r.gripper for r in rows] == ["franka"] * 3
