@@ -105,7 +105,7 @@ def _insert_one_orm_object_per_grasp(session, parts, sha256: str) -> None:
             n_grasps=len(g), occupancy=b"\0" * 512,
             points=b"", shape_distribution=b"",
         )  # fmt: skip
-        records = pack_grasps(g.contacts, g.normals, g.faces, g.width, g.quality)
+        records = pack_grasps(g.contacts, g.normals, g.faces, g.quality)
         part_row.grasps = [GraspRow(data=record.tobytes()) for record in records]
         row.parts.append(part_row)
     session.add(row)

@@ -4,9 +4,10 @@ Revision ID: 0005
 Revises: 0002
 Create Date: 2024-07-20
 
-grasps: the JSON contacts / normals / faces / pose and the width, quality, robust quality and clearance
+grasps: the JSON contacts / normals / faces / pose and the quality, robust quality and clearance
 columns become one `data` record (service.store.packing.GRASP_RECORD, frozen below); each grasp keeps
-its row and id. The gripper label moves to its part (every grasp of a part was planned for one).
+its row and id. The width column goes: it is |c2 - c1| of the (float64, exact) contacts. The gripper
+label moves to its part (every grasp of a part was planned for one).
 parts: face_indices (never read) is dropped; points keep the subsample alignment uses (at most 400);
 shape_distribution holds the D2 histogram of the full sample, computed here as ranking computed it.
 
@@ -38,7 +39,6 @@ GRASP_RECORD = np.dtype(
         ("quality", "<f8"),
         ("normals", "<f4", (2, 3)),
         ("faces", "<i4", (2,)),
-        ("width", "<f4"),
         ("robust_quality", "<f4"),
         ("clearance", "<f4"),
         ("pose", "<f4", (3, 4)),
@@ -117,7 +117,6 @@ def _record_of(row: sa.Row) -> bytes:
     record["quality"] = row.quality
     record["normals"] = np.reshape(row.normals, (2, 3))
     record["faces"] = row.faces
-    record["width"] = row.width
     record["robust_quality"] = np.nan if row.robust_quality is None else row.robust_quality
     record["clearance"] = np.nan if row.clearance is None else row.clearance
     record["pose"] = np.nan if row.pose is None else np.reshape(row.pose, (4, 4))[:3]
@@ -165,7 +164,7 @@ def _unpack_grasps(connection: sa.Connection) -> None:
                     "contacts": r["contacts"].ravel().tolist(),
                     "normals": r["normals"].astype(float).ravel().tolist(),
                     "faces": r["faces"].tolist(),
-                    "width": float(r["width"]),
+                    "width": float(np.linalg.norm(r["contacts"][1] - r["contacts"][0], axis=0)),
                     "quality": float(r["quality"]),
                     "pose": pose,
                     "robust_quality": None if np.isnan(r["robust_quality"]) else float(r["robust_quality"]),

@@ -8,7 +8,7 @@ import numpy as np
 import sqlalchemy as sa
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
 
-from service.store.packing import GRASP_RECORD, poses_of
+from service.store.packing import GRASP_RECORD, decimals_of, poses_of
 
 NAMING = {
     "ix": "ix_%(column_0_label)s",
@@ -117,7 +117,8 @@ class GraspRow(Base):
 
     @property
     def width(self) -> float:
-        return _decimals(self.record["width"])[0]
+        contacts = self.record["contacts"][None]  # (1, 2, 3): the very formula of gtp.grasps.Grasps.width
+        return float(np.linalg.norm(contacts[:, 1] - contacts[:, 0], axis=1)[0])
 
     @property
     def quality(self) -> float:
@@ -126,7 +127,7 @@ class GraspRow(Base):
     @property
     def pose(self) -> list[float] | None:
         pose = poses_of(np.frombuffer(self.data, dtype=GRASP_RECORD))[0]
-        return None if np.isnan(pose).any() else _decimals(pose.astype(np.float32))
+        return None if np.isnan(pose).any() else pose.ravel().tolist()
 
     @property
     def robust_quality(self) -> float | None:
@@ -146,5 +147,4 @@ def _value(x: np.floating) -> float | None:
 
 
 def _decimals(values: np.ndarray | np.floating) -> list[float]:
-    """The float32 values as the shortest decimals that round-trip (numpy's str of a float32)."""
-    return [float(str(v)) for v in np.ravel(values)]
+    return decimals_of(np.ravel(values)).tolist()

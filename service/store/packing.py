@@ -1,9 +1,10 @@
 """How a stored grasp's arrays and a part's surface sample are packed into bytes.
 
-One grasp is one fixed-size little-endian record (GRASP_RECORD, 148 bytes) in `grasps.data`, where it
+One grasp is one fixed-size little-endian record (GRASP_RECORD, 144 bytes) in `grasps.data`, where it
 used to be three JSON strings and five columns (~330 bytes). Precision: the contacts, which transfer
 carries over, and the quality, which orders grasps, stay float64, so transfers and orderings are
-bit-for-bit those of the JSON rows. The normals, width, robust quality, clearance and pose are only
+bit-for-bit those of the JSON rows (the width is |c2 - c1|, computed, as it always was). The normals,
+robust quality, clearance and pose are only
 reported (GET /parts/{id}, export) and are float32: within 6e-8 of the planned value, far below any
 mesh's or gripper's tolerance. A pose's last row is always (0, 0, 0, 1) and is not stored; NaN marks
 a field a grasp stored before v2 does not have.
@@ -21,7 +22,6 @@ GRASP_RECORD = np.dtype(
         ("quality", "<f8"),
         ("normals", "<f4", (2, 3)),
         ("faces", "<i4", (2,)),
-        ("width", "<f4"),
         ("robust_quality", "<f4"),
         ("clearance", "<f4"),
         ("pose", "<f4", (3, 4)),
@@ -37,7 +37,6 @@ def pack_grasps(
     contacts: np.ndarray,
     normals: np.ndarray,
     faces: np.ndarray,
-    width: np.ndarray,
     quality: np.ndarray,
     pose: np.ndarray | None = None,
     robust_quality: np.ndarray | None = None,
@@ -45,7 +44,7 @@ def pack_grasps(
 ) -> np.ndarray:
     """(k,) GRASP_RECORD records of k grasps; `.tobytes()` of one record is a grasps.data value.
 
-    contacts, normals : (k, 2, 3) float; faces : (k, 2) int; width, quality : (k,) float
+    contacts, normals : (k, 2, 3) float; faces : (k, 2) int; quality : (k,) float
     pose : (k, 4, 4) float or None; robust_quality, clearance : (k,) float or None (stored as NaN)
     """
     k = len(quality)
@@ -54,7 +53,6 @@ def pack_grasps(
     records["quality"] = quality
     records["normals"] = np.reshape(normals, (k, 2, 3))
     records["faces"] = np.reshape(faces, (k, 2))
-    records["width"] = width
     records["robust_quality"] = np.nan if robust_quality is None else robust_quality
     records["clearance"] = np.nan if clearance is None else clearance
     records["pose"] = np.nan if pose is None else np.reshape(pose, (k, 4, 4))[:, :3, :]
@@ -66,11 +64,20 @@ def unpack_grasps(blobs: list[bytes]) -> np.ndarray:
     return np.frombuffer(b"".join(blobs), dtype=GRASP_RECORD)
 
 
+def decimals_of(values: np.ndarray) -> np.ndarray:
+    """float64 array of float32 values, each the shortest decimal that is the same float32.
+
+    0.97 stored as float32 comes back as 0.97, not 0.9700000286102295; NaN stays NaN.
+    """
+    values = np.asarray(values, dtype=np.float32)
+    return np.array([float(str(v)) for v in values.ravel()], dtype=np.float64).reshape(values.shape)
+
+
 def poses_of(records: np.ndarray) -> np.ndarray:
-    """(k, 4, 4) float64 poses of the records, NaN where a grasp has none."""
+    """(k, 4, 4) float64 poses of the records (as decimals_of), NaN where a grasp has none."""
     k = len(records)
     pose = np.full((k, 4, 4), np.nan)
-    pose[:, :3, :] = records["pose"]
+    pose[:, :3, :] = decimals_of(records["pose"])
     posed = ~np.isnan(records["pose"]).any(axis=(1, 2))
     pose[posed, 3, :] = _LAST_ROW
     return pose

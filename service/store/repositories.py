@@ -132,7 +132,7 @@ def _grasp_rows(part: NewPart, part_id: int) -> list[dict]:
     """The grasps table rows of a new part's grasps."""
     g = part.grasps
     records = packing.pack_grasps(
-        g.contacts, g.normals, g.faces, g.width, g.quality, part.pose, part.robust_quality, part.clearance
+        g.contacts, g.normals, g.faces, g.quality, part.pose, part.robust_quality, part.clearance
     )
     return [{"part_id": part_id, "data": record.tobytes()} for record in records]
 
@@ -173,9 +173,7 @@ def list_parts(
 
 def get_part(session: Session, part_id: int) -> PartRow | None:
     query = (
-        sa.select(PartRow)
-        .where(PartRow.id == part_id)
-        .options(*_blobs_deferred(), _grasps_with_their_part())
+        sa.select(PartRow).where(PartRow.id == part_id).options(*_blobs_deferred(), _grasps_with_their_part())
     )
     return session.scalars(query).one_or_none()
 
@@ -236,7 +234,7 @@ def grasps_of(row: PartRow) -> tuple[Grasps, np.ndarray]:
 def _grasps_of(records: np.ndarray) -> Grasps:
     return Grasps(
         contacts=records["contacts"].astype(np.float64),
-        normals=records["normals"].astype(np.float64),
+        normals=packing.decimals_of(records["normals"]),
         quality=records["quality"].astype(np.float64),
         faces=records["faces"].astype(np.int64),
     )
@@ -269,7 +267,7 @@ def stored_grasps_of(rows: Sequence[GraspRow]) -> StoredGrasps:
         ids=_ids_of(rows),
         grasps=_grasps_of(records),
         pose=packing.poses_of(records),
-        robust_quality=records["robust_quality"].astype(np.float64),
+        robust_quality=packing.decimals_of(records["robust_quality"]),
         grippers=[g.gripper for g in rows],
     )
 

@@ -185,3 +185,29 @@ def test_a_stored_copy_of_the_query_ranks_first_by_combined_distance():
         assert int(np.argmin(distance)) == index
         # Measured: the copy at 0.003-0.006, the nearest other part at 0.03 or more.
         assert distance[index] < 0.5 * np.sort(distance)[1]
+
+
+@settings(max_examples=40, deadline=None)
+@given(seeds, st.integers(1, 40), st.floats(0.0, 0.6))
+def test_ranking_with_the_prefix_filter_is_the_full_scan(seed, top_k, share_left_out):
+    """Large tables are ranked through a prefix lower bound; the answer is the full scan's, ties too."""
+    import gtp.similarity as similarity
+
+    rng = np.random.default_rng(seed)
+    pool = rng.integers(0, 256, (int(rng.integers(1, 30)), similarity.N_BYTES), dtype=np.uint8)
+    stored = pool[rng.integers(0, len(pool), 2000)]  # many exact ties
+    stored[rng.integers(0, 2000, 500), rng.integers(0, similarity.N_BYTES, 500)] ^= 1
+    query = (
+        stored[int(rng.integers(0, 2000))].copy() if seed % 2 else rng.integers(0, 256, 512, dtype=np.uint8)
+    )
+    exclude = rng.random(2000) < share_left_out
+    full = np.bitwise_count(stored ^ query).sum(axis=1).astype(np.int64)
+    full[exclude] = similarity.N_POINTS + 1
+    expected = np.lexsort((np.arange(2000), full))[: min(top_k, int((~exclude).sum()))]
+    threshold, similarity.PREFILTER_MIN = similarity.PREFILTER_MIN, 100
+    try:
+        order, distances = rank_parts(query, stored, top_k, exclude)
+    finally:
+        similarity.PREFILTER_MIN = threshold
+    assert order.tolist() == expected.tolist()
+    assert np.array_equal(distances, full[expected] / similarity.N_POINTS)
