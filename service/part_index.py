@@ -28,12 +28,13 @@ class PartIndex:
         self._n_bytes = n_bytes
         self._lock = threading.Lock()
         self._table = _empty(n_bytes)
+        self._spare = _empty(n_bytes)  # the arrays self._table is the head of, with room to grow
         self._top = 0  # largest part id loaded
 
     def invalidate(self) -> None:
         """Reload everything at the next lookup."""
         with self._lock:
-            self._table, self._top = _empty(self._n_bytes), 0
+            self._table, self._spare, self._top = _empty(self._n_bytes), _empty(self._n_bytes), 0
 
     def forget(self, part_ids: set[int] | list[int]) -> None:
         """Drop parts known to be deleted."""
@@ -42,13 +43,13 @@ class PartIndex:
         with self._lock:
             keep = ~np.isin(self._table.part_ids, np.fromiter(part_ids, dtype=np.int64))
             if not keep.all():
-                self._table = _take(self._table, keep)
+                self._table = self._spare = _take(self._table, keep)
 
     def forget_object(self, object_id: int) -> None:
         with self._lock:
             keep = self._table.object_ids != object_id
             if not keep.all():
-                self._table = _take(self._table, keep)
+                self._table = self._spare = _take(self._table, keep)
 
     def table(self, session: Session) -> OccupancyTable:
         """The current ranking keys, grown by the parts stored since the last lookup."""
@@ -58,9 +59,44 @@ class PartIndex:
                 start = 0 if self._top == 0 else max(0, self._top - RECENT_IDS)
                 known = self._table.part_ids[self._table.part_ids > start]
                 new = repositories.load_occupancy(session, self._n_bytes, after_id=start, skip=known)
-                self._table = _concatenate(self._table, new)
+                self._grow(new)
                 self._top = top
             return self._table
+
+    def _grow(self, new: OccupancyTable) -> None:
+        """Append new rows in place when they all come after the loaded ones (the usual case): no copy
+        of the table, whose rows in use are never written again; merge by id otherwise."""
+        n, k = len(self._table.part_ids), len(new.part_ids)
+        if k == 0:
+            return
+        if n and new.part_ids[0] < self._table.part_ids[-1]:  # a late commit below the loaded ids
+            self._table = _concatenate(self._table, new)
+            self._spare = self._table
+            return
+        if n + k > len(self._spare.part_ids) or self._table.bits.base is not self._spare.bits:
+            capacity = max(n + k, int(1.25 * (n + k)) + 1024)
+            self._spare = OccupancyTable(
+                np.empty(capacity, dtype=np.int64),
+                np.empty(capacity, dtype=np.int64),
+                np.empty((capacity, self._n_bytes), dtype=np.uint8),
+            )
+            if n:
+                _write(self._spare, 0, self._table)
+        _write(self._spare, n, new)
+        self._table = _head(self._spare, n + k)
+
+
+def _write(into: OccupancyTable, at: int, rows: OccupancyTable) -> None:
+    k = len(rows.part_ids)
+    into.part_ids[at : at + k], into.object_ids[at : at + k], into.bits[at : at + k] = (
+        rows.part_ids,
+        rows.object_ids,
+        rows.bits,
+    )
+
+
+def _head(table: OccupancyTable, n: int) -> OccupancyTable:
+    return OccupancyTable(table.part_ids[:n], table.object_ids[:n], table.bits[:n])
 
 
 def _empty(n_bytes: int) -> OccupancyTable:

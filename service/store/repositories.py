@@ -199,11 +199,16 @@ def load_occupancy(
     session: Session, n_bytes: int, *, after_id: int = 0, skip: np.ndarray | None = None
 ) -> OccupancyTable:
     """The ranking key of every part with an id above after_id, except those in skip, by part id."""
-    rows = session.execute(
-        sa.select(PartRow.id, PartRow.object_id, PartRow.occupancy)
-        .where(PartRow.id > after_id)
-        .order_by(PartRow.id)
-    ).all()
+    # Through the connection: plain rows, without the ORM's per-row work (seconds at 10^6 parts).
+    rows = (
+        session.connection()
+        .execute(
+            sa.select(PartRow.id, PartRow.object_id, PartRow.occupancy)
+            .where(PartRow.id > after_id)
+            .order_by(PartRow.id)
+        )
+        .all()
+    )
     if skip is not None and len(skip):
         known = set(skip.tolist())
         rows = [r for r in rows if r.id not in known]
