@@ -48,7 +48,30 @@ RankByField = Annotated[
     Literal["quality", "robust_quality"],
     Form(description="order of the returned grasps: 'quality' (v1 order) or 'robust_quality'"),
 ]
-NameField = Annotated[str, Form(min_length=1, max_length=200), NoNul]
+TransferRankByField = Annotated[
+    Literal["quality", "robust_quality", "predicted_success"] | None,
+    Form(
+        description="order of the returned grasps: 'quality' (v1 order), 'robust_quality' or "
+        "'predicted_success'; default predicted_success once some source grasp has outcomes, else quality"
+    ),
+]
+TaskField = Annotated[
+    str | None,
+    Form(
+        max_length=50,
+        description="keep only grasps whose source grasp or part carries this tag; no planned top-up",
+    ),
+    NoNul,
+]
+NameField = Annotated[
+    str,
+    Form(
+        min_length=1,
+        max_length=200,
+        description="required: the object's name; kept from the first upload when the same bytes come again",
+    ),
+    NoNul,
+]
 CategoryField = Annotated[str | None, Form(max_length=100), NoNul]
 CategoryQuery = Annotated[str | None, Query(max_length=100), NoNul]
 ObjectId = Annotated[int, Path(ge=1, le=MAX_ID, description="a stored object's id")]
@@ -105,3 +128,17 @@ def load_upload(service: Service, upload: UploadFile, file_format: str | None) -
     """The upload's bytes and the cleaned mesh in them, or a 4xx error saying what to change."""
     data, fmt = read_upload(service, upload, file_format)
     return data, usecases.read_mesh(service, data, fmt)
+
+
+def read_file(service: Service, upload: UploadFile, what: str) -> bytes:
+    """The bytes of an uploaded file that is not a mesh, refused past the upload limit as it is read."""
+    limit = service.settings.max_upload_bytes
+    chunks, size = [], 0
+    while chunk := upload.file.read(READ_CHUNK):
+        size += len(chunk)
+        if size > limit:
+            raise PayloadTooLarge(
+                f"the {what} file is over {limit} bytes (GTP_MAX_UPLOAD_BYTES); send it in parts"
+            )
+        chunks.append(chunk)
+    return b"".join(chunks)

@@ -43,6 +43,12 @@ class NotFound(ServiceError):
     status, title, slug = 404, "Not found", "not-found"
 
 
+class Conflict(ServiceError):
+    """Well formed, but the stored data cannot take it (an object stored without its mesh)."""
+
+    status, title, slug = 409, "Conflict", "conflict"
+
+
 class Unauthorized(ServiceError):
     status, title, slug = 401, "Unauthorized", "unauthorized"
 
@@ -73,3 +79,13 @@ class TimedOut(ServiceUnavailable):
 
 class DatabaseUnavailable(ServiceUnavailable):
     title, slug = "Database unavailable", "database-unavailable"
+
+
+class QueueNotConfigured(ServiceError):
+    """An async request to a server started without GTP_BROKER_URL: retrying will not help."""
+
+    status, title, slug = 503, "Job queue not configured", "queue-not-configured"
+
+
+class QueueUnavailable(ServiceUnavailable):
+    title, slug = "Job queue unavailable", "queue-unavailable"

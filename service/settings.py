@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-from functools import lru_cache
 from typing import Literal
 
 from pydantic import Field
@@ -68,16 +67,28 @@ class Settings(BaseSettings):
     health_timeout_s: float = Field(
         2.0, gt=0, description="Longest /health waits for the database before it answers degraded"
     )
+    simulate: bool = Field(
+        False,
+        description="Storing an object (POST /parts, gtp demo, gtp ingest) also shake-tests its new grasps "
+        "in PyBullet and records each result as an outcome (source 'simulation'; needs the sim extra)",
+    )
+    broker_url: str | None = Field(
+        None,
+        description="Broker of the job queue (POST /parts?async=true, gtp worker, gtp ingest --workers), "
+        "e.g. redis://127.0.0.1:6379/0; unset: async requests are answered 503 (queue not configured)",
+    )
+    queue_name: str = Field(
+        "gtp",
+        min_length=1,
+        max_length=100,
+        description="Broker queue the jobs go through; servers and workers of one deployment share it",
+    )
+    job_redelivery_s: float = Field(
+        600.0,
+        gt=0,
+        description="A job whose worker vanished (kill -9, machine lost) is handed to another worker after "
+        "this many seconds; keep it above the longest job (a job redelivered early is computed twice, "
+        "stored once)",
+    )
     auto_migrate: bool = Field(True, description="`gtp serve` applies pending migrations before serving")
     log_level: str = Field("info", description="Log level of the server: debug, info, warning, error")
-
-    @property
-    def database_kind(self) -> str:
-        """'sqlite' or 'postgresql'."""
-        return "sqlite" if self.database_url.startswith("sqlite") else "postgresql"
-
-
-@lru_cache(maxsize=1)
-def get_settings() -> Settings:
-    """The settings of this process, read once."""
-    return Settings()

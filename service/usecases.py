@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import PurePath
 from typing import TYPE_CHECKING
@@ -31,6 +31,13 @@ if TYPE_CHECKING:
     from gtp.segmentation import Segmentation
 
 log = logging.getLogger("gtp.service")
+
+# Told the fraction done (0..1) and the stage's name as a long store goes on (the job queue's progress).
+Progress = Callable[[float, str], None]
+
+
+def _no_progress(_fraction: float, _message: str) -> None:
+    return None
 
 
 @dataclass
@@ -121,6 +128,7 @@ def store_object(
     gripper_width: float | None = None,
     mu: float,
     gripper: Gripper | str | None = None,
+    progress: Progress | None = None,
 ) -> StoredObject:
     """Segment the mesh, plan robot grasps per part for the gripper and store it all in one transaction.
 
@@ -149,6 +157,7 @@ def store_object(
                     gripper_width=gripper_width,
                     mu=mu,
                     gripper=gripper,
+                    progress=progress or _no_progress,
                 )
         # Another request was storing the same bytes: look again for its object (or take over).
 
@@ -164,6 +173,7 @@ def _compute_and_store(
     gripper_width: float | None,
     mu: float,
     gripper: Gripper | str | None,
+    progress: Progress,
 ) -> StoredObject:
     from gtp.robot_grasps import plan_part_robot_grasps
     from gtp.similarity import occupancy_bits
@@ -172,7 +182,9 @@ def _compute_and_store(
     gripper = resolve_gripper(gripper, gripper_width)
 
     mesh = loaded.mesh
+    progress(0.1, "segmenting")
     segmentation = segment(service, mesh)
+    progress(0.4, "planning")
     rng = np.random.default_rng(service.settings.seed)
     per_part = plan_part_robot_grasps(mesh, segmentation.face_labels, grasps_per_part, gripper, mu, rng=rng)
     new_parts = [
@@ -190,6 +202,7 @@ def _compute_and_store(
         )
         for part in segmentation.parts
     ]
+    progress(0.9, "storing")
     try:
         with service.db.write() as session:
             existing = repositories.find_object_by_sha256(session, sha256)
@@ -204,6 +217,8 @@ def _compute_and_store(
                 n_faces=len(mesh.faces),
                 watertight=loaded.watertight,
                 parts=new_parts,
+                vertices=mesh.vertices,
+                faces=mesh.faces,
             )
     except IntegrityError:
         # Postgres: a concurrent request stored the same bytes first; its object is the answer.
@@ -213,7 +228,24 @@ def _compute_and_store(
             raise
         return StoredObject(existing, created=False)
     log.debug("stored object %d %r: %d parts", row.id, name, len(new_parts))
+    if service.settings.simulate:
+        _simulate_stored(service, row.id, mu)
     return StoredObject(row, created=True)
+
+
+def _simulate_stored(service: Service, object_id: int, mu: float) -> None:
+    """GTP_SIMULATE: shake-test the new object's grasps, after the write. The object stays stored when
+    the simulation cannot run or runs out of time; the log says so and `gtp simulate` catches up."""
+    from gtp.budget import BudgetExceeded
+    from gtp.simulation import SimulationUnavailable
+    from service.simulate import simulate_object
+
+    try:
+        summary = simulate_object(service, object_id, mu=mu)
+    except (SimulationUnavailable, BudgetExceeded) as error:
+        log.warning("object %d stored without simulated outcomes: %s", object_id, error)
+        return
+    log.info("object %d: %d of %d grasps held the shake test", object_id, summary.passed, summary.simulated)
 
 
 def list_objects(service: Service, *, limit: int, offset: int) -> list[ObjectRow]:
@@ -317,3 +349,31 @@ def stored_sha256s(service: Service, candidates: Sequence[str]) -> set[str]:
     """The candidates already stored."""
     with service.db.read() as session:
         return {s for s in candidates if repositories.find_object_by_sha256(session, s) is not None}
+
+
+# ---- viewer
+def parts_for_view(service: Service, part_ids: Sequence[int]) -> dict[int, PartRow]:
+    """Stored parts by id with their grasps and sample points loaded (what the viewer draws)."""
+    with service.db.read() as session:
+        return repositories.get_parts_with_grasps(session, part_ids)
+
+
+def object_for_view(service: Service, object_id: int) -> tuple[ObjectRow, dict[int, PartRow]]:
+    """The object (404 when unknown) and its parts by id with grasps and sample points loaded."""
+    row = get_object(service, object_id)
+    return row, parts_for_view(service, [p.id for p in row.parts])
+
+
+def page_objects(
+    service: Service, *, limit: int, after_id: int | None, offset: int
+) -> tuple[list[ObjectRow], int]:
+    """Stored objects by id after `after_id` (keyset; else `offset`), and how many are stored in all."""
+    import sqlalchemy as sa
+
+    with service.db.read() as session:
+        total, _ = repositories.count_rows(session)
+        if after_id is None:
+            return repositories.list_objects(session, limit=limit, offset=offset), total
+        # A keyset form of repositories.list_objects; it belongs there once store/ is free to change.
+        query = sa.select(ObjectRow).where(ObjectRow.id > after_id).order_by(ObjectRow.id).limit(limit)
+        return list(session.scalars(query)), total

@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 
 from service.store import repositories
-from service.store.models import ObjectRow, PartRow
+from service.store.models import GraspRow, ObjectRow, PartRow
 from service.transfer import ORIGINS, PLANNED, TransferOutcome
 
 
@@ -72,34 +72,63 @@ def part_view(row: PartRow) -> dict[str, Any]:
     return {**object_part_view(row), "object_id": row.object_id}
 
 
+def stored_grasp_view(g: GraspRow) -> dict[str, Any]:
+    """A stored grasp row with its v2 fields and tags (when loaded)."""
+    pose = None if g.pose is None else np.reshape(g.pose, (4, 4))
+    return {
+        "id": g.id,
+        "contacts": np.reshape(g.contacts, (2, 3)).tolist(),
+        "normals": np.reshape(g.normals, (2, 3)).tolist(),
+        "width": g.width,
+        "quality": g.quality,
+        "pose": None if pose is None else pose.tolist(),
+        "approach": None if pose is None else pose[:3, 2].tolist(),
+        "collision_free": None if pose is None else True,
+        "robust_quality": g.robust_quality,
+        "clearance": g.clearance,
+        "gripper": gripper_view(g.gripper),
+        "tags": repositories.tags_of(g),
+    }
+
+
 def part_detail_view(row: PartRow) -> dict[str, Any]:
-    grasps = [
-        {
-            "id": g.id,
-            "contacts": np.reshape(g.contacts, (2, 3)).tolist(),
-            "normals": np.reshape(g.normals, (2, 3)).tolist(),
-            "width": g.width,
-            "quality": g.quality,
-            "pose": None if g.pose is None else np.reshape(g.pose, (4, 4)).tolist(),
-            "approach": None if g.pose is None else np.reshape(g.pose, (4, 4))[:3, 2].tolist(),
-            "collision_free": None if g.pose is None else True,
-            "robust_quality": g.robust_quality,
-            "clearance": g.clearance,
-            "gripper": gripper_view(g.gripper),
-        }
-        for g in row.grasps
-    ]
-    return {**part_view(row), "grasps": grasps}
+    grasps = [stored_grasp_view(g) for g in row.grasps]
+    return {**part_view(row), "grasps": grasps, "tags": repositories.tags_of(row)}
 
 
-def segment_view(segmentation: Any, watertight: bool) -> dict[str, Any]:
+def grasp_detail_view(known: Any) -> dict[str, Any]:
+    """GET /grasps/{id}: a service.knowledge.GraspKnowledge."""
+    return {
+        **stored_grasp_view(known.row),
+        "part_id": known.row.part_id,
+        "object_id": known.object_id,
+        "outcomes": {"trials": known.trials, "successes": known.successes},
+        "success_estimate": known.estimate,
+        "tags": known.tags,
+    }
+
+
+def import_view(result: Any) -> dict[str, Any]:
+    """POST /objects/{id}/grasps: a service.knowledge.ImportResult."""
+    return {
+        "grasp_ids": result.grasp_ids,
+        "stored": result.stored,
+        "existing": result.existing,
+        "outcomes": result.outcomes,
+        "refused": [{"index": i, "reason": r} for i, r in result.refused],
+    }
+
+
+def segment_view(segmentation: Any, loaded: Any) -> dict[str, Any]:
+    """POST /segment: the parts, and the part of every uploaded face (-1 where gtp dropped the face as
+    degenerate or a duplicate)."""
     return {
         "parts": [
             {"index": p.index, "superquadric": superquadric_view(p.superquadric), "n_faces": p.n_faces}
             for p in segmentation.parts
         ],
-        "labels": np.asarray(segmentation.face_labels).tolist(),
-        "watertight": watertight,
+        "labels": loaded.input_labels(segmentation.face_labels).tolist(),
+        "watertight": loaded.watertight,
     }
 
 
@@ -196,6 +225,7 @@ def transfer_view(outcome: TransferOutcome, watertight: bool) -> dict[str, Any]:
         g["source_part_id"] = sp if carried else None
         g["source_grasp_id"] = sg if carried else None
         g["fidelity"] = {"turn_deg": turn, "shift_m": shift} if carried else None
+    _knowledge_views(grasps, outcome)
     stats = {
         "attempted": outcome.attempted,
         "valid": outcome.valid,
@@ -204,5 +234,29 @@ def transfer_view(outcome: TransferOutcome, watertight: bool) -> dict[str, Any]:
         "collision_rejected": outcome.collision_rejected,
         "jaw_rejected": outcome.jaw_rejected,
         "timing_ms": outcome.timing_ms,
+        **_category_stats(grasps),
+        "rank_by": outcome.rank_by,
     }
     return {"parts": parts, "grasps": grasps, "stats": stats, "watertight": watertight}
+
+
+def _knowledge_views(grasps: list[dict[str, Any]], outcome: TransferOutcome) -> None:
+    """Add what each returned grasp's source knew: outcomes, predicted success, tags, category."""
+    for i, g in enumerate(grasps):
+        carried = g["origin"] != ORIGINS[PLANNED]
+        trials, successes = int(outcome.source_trials[i]), int(outcome.source_successes[i])
+        g["source_outcomes"] = {"trials": trials, "successes": successes} if carried else None
+        g["predicted_success"] = float(outcome.predicted_success[i])
+        g["tags"] = sorted(outcome.tags[i])
+        g["source_category"] = outcome.source_category[i] if carried else None
+
+
+def _category_stats(grasps: list[dict[str, Any]]) -> dict[str, Any]:
+    """Returned carried-over grasps per source category ('' for none), and the first grasp's."""
+    counts: dict[str, int] = {}
+    for g in grasps:
+        if g["origin"] != ORIGINS[PLANNED]:
+            key = g["source_category"] or ""
+            counts[key] = counts.get(key, 0) + 1
+    best = grasps[0]["source_category"] if grasps and grasps[0]["origin"] != ORIGINS[PLANNED] else None
+    return {"source_categories": counts, "best_source_category": best}

@@ -1,15 +1,20 @@
 """packed storage: one binary record per grasp, a bounded point sample and the D2 histogram per part
 
 Revision ID: 0005
-Revises: 0002
+Revises: 0004
 Create Date: 2024-07-20
 
 grasps: the JSON contacts / normals / faces / pose and the quality, robust quality and clearance
 columns become one `data` record (service.store.packing.GRASP_RECORD, frozen below); each grasp keeps
-its row and id. The width column goes: it is |c2 - c1| of the (float64, exact) contacts. The gripper
-label moves to its part (every grasp of a part was planned for one).
-parts: face_indices (never read) is dropped; points keep the subsample alignment uses (at most 400);
-shape_distribution holds the D2 histogram of the full sample, computed here as ranking computed it.
+its row and id (so outcomes and tags, which reference it, stay as they are). The width column goes:
+it is |c2 - c1| of the (float64, exact) contacts. The gripper label moves to its part (every planned
+grasp of a part was planned for one); a grasp keeps its own `gripper` only where it differs (grasps
+imported for another gripper), null otherwise.
+parts: face_indices is dropped; the face labels it held (read by the import of labelled grasps) go to
+objects.face_labels, one zlib-compressed int16 part index per face of the kept mesh (-1 for none), for
+objects with a kept mesh (0003) -- about 1/70 of the zlib int32 face indices of the same parts. Points
+keep the subsample alignment uses (at most 400); shape_distribution holds the D2 histogram of the full
+sample, computed here as ranking computed it.
 
 No batch (copy-and-rename) mode: with foreign keys on, SQLite's DROP TABLE of the old parts table would
 cascade into grasps (and a new grasps table into whatever references it). Plain ADD / DROP COLUMN runs
@@ -19,6 +24,7 @@ system by itself: VACUUM (SQLite) or VACUUM FULL (Postgres) does, once.
 
 from __future__ import annotations
 
+import zlib
 from collections.abc import Iterator
 
 import numpy as np
@@ -28,7 +34,7 @@ from alembic import op
 from gtp.similarity import shape_distribution
 
 revision = "0005"
-down_revision = "0002"
+down_revision = "0004"
 branch_labels = None
 depends_on = None
 
@@ -48,9 +54,17 @@ STORED_POINTS = 400
 CHUNK = 2000
 GRASP_COLUMNS = ("contacts", "normals", "faces", "width", "quality", "pose", "robust_quality", "clearance")
 
+objects = sa.table(
+    "objects",
+    sa.column("id", sa.Integer),
+    sa.column("mesh_faces", sa.LargeBinary),
+    sa.column("face_labels", sa.LargeBinary),
+)
 parts = sa.table(
     "parts",
     sa.column("id", sa.Integer),
+    sa.column("object_id", sa.Integer),
+    sa.column("index", sa.Integer),
     sa.column("points", sa.LargeBinary),
     sa.column("face_indices", sa.LargeBinary),
     sa.column("shape_distribution", sa.LargeBinary),
@@ -106,9 +120,35 @@ def _pack_parts(connection: sa.Connection) -> None:
             d2 = shape_distribution(points.astype(np.float64)).astype("<f8")
             values.append({"b_id": row.id, "b_points": _subsample(points).tobytes(), "b_d2": d2.tobytes()})
         connection.execute(update, values)
-    # Every grasp of a part was planned for one gripper; the part keeps its label.
+    # Every planned grasp of a part was planned for one gripper; the part keeps its label, a grasp its
+    # own only where it differs (an imported grasp of another gripper).
     label = sa.select(sa.func.max(grasps.c.gripper)).where(grasps.c.part_id == parts.c.id).scalar_subquery()
     connection.execute(parts.update().values(gripper=label))
+    same = sa.select(parts.c.gripper).where(parts.c.id == grasps.c.part_id).scalar_subquery()
+    connection.execute(
+        grasps.update().where(grasps.c.gripper.is_not_distinct_from(same)).values(gripper=None)
+    )
+
+
+def _n_faces(mesh_faces: bytes) -> int:
+    return len(zlib.decompress(mesh_faces)) // 12  # (f, 3) int32
+
+
+def _label_faces(connection: sa.Connection) -> None:
+    """objects.face_labels of every object with a kept mesh, from its parts' face_indices."""
+    update = (
+        objects.update().where(objects.c.id == sa.bindparam("b_id")).values(face_labels=sa.bindparam("b_l"))
+    )
+    query = sa.select(objects.c.id, objects.c.mesh_faces).where(objects.c.mesh_faces.is_not(None))
+    for rows in _chunks(connection, query, objects.c.id):
+        values = []
+        for row in rows:
+            labels = np.full(_n_faces(row.mesh_faces), -1, dtype="<i2")
+            of_object = sa.select(parts.c.index, parts.c.face_indices).where(parts.c.object_id == row.id)
+            for part in connection.execute(of_object):
+                labels[np.frombuffer(part.face_indices, dtype="<i4")] = part.index
+            values.append({"b_id": row.id, "b_l": zlib.compress(labels.tobytes(), 6)})
+        connection.execute(update, values)
 
 
 def _record_of(row: sa.Row) -> bytes:
@@ -137,11 +177,13 @@ def upgrade() -> None:
     )
     op.add_column("parts", sa.Column("gripper", sa.Text(), nullable=True))
     op.add_column("grasps", sa.Column("data", sa.LargeBinary(), nullable=False, server_default=blank))
+    op.add_column("objects", sa.Column("face_labels", sa.LargeBinary(), nullable=True))
     connection = op.get_bind()
     _pack_parts(connection)
     _pack_grasps(connection)
+    _label_faces(connection)
     op.drop_column("parts", "face_indices")
-    for name in (*GRASP_COLUMNS, "gripper"):
+    for name in GRASP_COLUMNS:
         op.drop_column("grasps", name)
     if connection.dialect.name == "postgresql":  # SQLite cannot drop a default without a table rebuild
         op.alter_column("parts", "shape_distribution", server_default=None)
@@ -150,7 +192,9 @@ def upgrade() -> None:
 
 def _unpack_grasps(connection: sa.Connection) -> None:
     update = grasps.update().where(grasps.c.id == sa.bindparam("b_id"))
-    query = sa.select(grasps.c.id, grasps.c.data, parts.c.gripper).join(parts, parts.c.id == grasps.c.part_id)
+    query = sa.select(
+        grasps.c.id, grasps.c.data, sa.func.coalesce(grasps.c.gripper, parts.c.gripper).label("gripper")
+    ).join(parts, parts.c.id == grasps.c.part_id)
     for rows in _chunks(connection, query, grasps.c.id):
         values = []
         for row in rows:
@@ -175,8 +219,25 @@ def _unpack_grasps(connection: sa.Connection) -> None:
         connection.execute(update, values)
 
 
+def _unlabel_faces(connection: sa.Connection) -> None:
+    """parts.face_indices back from objects.face_labels (empty for objects without a kept mesh)."""
+    update = parts.update().where(parts.c.id == sa.bindparam("b_id")).values(face_indices=sa.bindparam("b_f"))
+    query = sa.select(objects.c.id, objects.c.face_labels).where(objects.c.face_labels.is_not(None))
+    for rows in _chunks(connection, query, objects.c.id):
+        for row in rows:
+            labels = np.frombuffer(zlib.decompress(row.face_labels), dtype="<i2")
+            of_object = sa.select(parts.c.id, parts.c.index).where(parts.c.object_id == row.id)
+            values = [
+                {"b_id": part.id, "b_f": np.flatnonzero(labels == part.index).astype("<i4").tobytes()}
+                for part in connection.execute(of_object)
+            ]
+            if values:
+                connection.execute(update, values)
+
+
 def downgrade() -> None:
-    """Back to 0002's columns; the dropped face_indices come back empty and points stay subsampled."""
+    """Back to 0004's columns; face_indices come back from the face labels (empty for objects without
+    a kept mesh) and points stay subsampled."""
     zero, empty_list, empty_bytes = sa.text("0"), sa.text("'[]'"), sa.text("''")
     for name, kind, default in (
         ("contacts", sa.JSON(), empty_list),
@@ -188,11 +249,13 @@ def downgrade() -> None:
         op.add_column("grasps", sa.Column(name, kind, nullable=False, server_default=default))
     for name, kind in (("pose", sa.JSON()), ("robust_quality", sa.Float()), ("clearance", sa.Float())):
         op.add_column("grasps", sa.Column(name, kind, nullable=True))
-    op.add_column("grasps", sa.Column("gripper", sa.Text(), nullable=True))
     op.add_column(
         "parts", sa.Column("face_indices", sa.LargeBinary(), nullable=False, server_default=empty_bytes)
     )
-    _unpack_grasps(op.get_bind())
+    connection = op.get_bind()
+    _unpack_grasps(connection)
+    _unlabel_faces(connection)
+    op.drop_column("objects", "face_labels")
     op.drop_column("grasps", "data")
     op.drop_column("parts", "gripper")
     op.drop_column("parts", "shape_distribution")

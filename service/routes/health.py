@@ -15,6 +15,7 @@ router = APIRouter(tags=["service"])
     "/health",
     response_model=HealthOut,
     response_model_exclude_none=True,
+    summary="Liveness and what is stored",
     responses={503: {"model": HealthOut, "description": "the database cannot be reached (degraded)"}},
 )
 def health(svc: Svc, response: Response) -> dict:

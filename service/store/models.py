@@ -1,4 +1,6 @@
-"""Tables: objects, their parts (superquadric, occupancy bits, surface sample, D2), and grasps."""
+"""Tables: objects (with their cleaned mesh and its face labels), their parts (superquadric, occupancy
+bits, surface sample, D2), grasps (one packed record each), what is known of grasps (outcomes of
+trials) and user tags of parts and grasps."""
 
 from __future__ import annotations
 
@@ -24,7 +26,13 @@ class Base(DeclarativeBase):
 
 
 class ObjectRow(Base):
-    """A stored object: one uploaded mesh, identified by the sha256 of its bytes."""
+    """A stored object: one uploaded mesh, identified by the sha256 of its bytes.
+
+    mesh_vertices : zlib-compressed float64 bytes, (v, 3) vertices of the cleaned mesh (uploaded frame)
+    mesh_faces    : zlib-compressed int32 bytes, (f, 3) faces
+    face_labels   : zlib-compressed int16 bytes, (f,) the part index of each face (-1 for none)
+    All three null for objects stored before revision 0003; deferred (loaded only when asked for).
+    """
 
     __tablename__ = "objects"
     # Ids are never reused after a delete (clients keep source_part_id / source_grasp_id).
@@ -38,6 +46,9 @@ class ObjectRow(Base):
     n_faces: Mapped[int]
     watertight: Mapped[bool]
     created_at: Mapped[datetime] = mapped_column(sa.DateTime(timezone=True), server_default=sa.func.now())
+    mesh_vertices: Mapped[bytes | None] = mapped_column(sa.LargeBinary, deferred=True)
+    mesh_faces: Mapped[bytes | None] = mapped_column(sa.LargeBinary, deferred=True)
+    face_labels: Mapped[bytes | None] = mapped_column(sa.LargeBinary, deferred=True)
 
     parts: Mapped[list[PartRow]] = relationship(
         back_populates="object", order_by="PartRow.index", passive_deletes=True, cascade="all, delete-orphan"
@@ -79,6 +90,9 @@ class PartRow(Base):
     grasps: Mapped[list[GraspRow]] = relationship(
         back_populates="part", order_by="GraspRow.id", passive_deletes=True, cascade="all, delete-orphan"
     )
+    tag_rows: Mapped[list[PartTagRow]] = relationship(
+        order_by="PartTagRow.tag", passive_deletes=True, cascade="all, delete-orphan"
+    )
 
 
 class GraspRow(Base):
@@ -86,8 +100,9 @@ class GraspRow(Base):
 
     The properties read the record as the columns it replaced did: contacts and normals as 6 floats
     (jaw 1 then jaw 2), pose as 16 floats by rows, None where a grasp stored before v2 has no pose,
-    robust quality or clearance; gripper is the part's. Float32 fields come back as the shortest
-    decimal that is the same float32 (0.97, not 0.9700000286).
+    robust quality or clearance; gripper is the part's unless the grasp has its own (own_gripper, the
+    `gripper` column: set only for a grasp imported for another gripper than its part was planned for).
+    Float32 fields come back as the shortest decimal that is the same float32 (0.97, not 0.9700000286).
     """
 
     __tablename__ = "grasps"
@@ -96,8 +111,12 @@ class GraspRow(Base):
     id: Mapped[int] = mapped_column(primary_key=True)
     part_id: Mapped[int] = mapped_column(sa.ForeignKey("parts.id", ondelete="CASCADE"), index=True)
     data: Mapped[bytes] = mapped_column(sa.LargeBinary)
+    own_gripper: Mapped[str | None] = mapped_column("gripper", sa.Text)
 
     part: Mapped[PartRow] = relationship(back_populates="grasps")
+    tag_rows: Mapped[list[GraspTagRow]] = relationship(
+        order_by="GraspTagRow.tag", passive_deletes=True, cascade="all, delete-orphan"
+    )
 
     @property
     def record(self) -> np.void:
@@ -139,7 +158,7 @@ class GraspRow(Base):
 
     @property
     def gripper(self) -> str | None:
-        return self.part.gripper
+        return self.own_gripper if self.own_gripper is not None else self.part.gripper
 
 
 def _value(x: np.floating) -> float | None:
@@ -148,3 +167,65 @@ def _value(x: np.floating) -> float | None:
 
 def _decimals(values: np.ndarray | np.floating) -> list[float]:
     return decimals_of(np.ravel(values)).tolist()
+
+
+class OutcomeRow(Base):
+    """One trial of a stored grasp: did it hold, who tried it (robot, simulation, a dataset's name)."""
+
+    __tablename__ = "outcomes"
+    __table_args__ = {"sqlite_autoincrement": True}
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    grasp_id: Mapped[int] = mapped_column(sa.ForeignKey("grasps.id", ondelete="CASCADE"), index=True)
+    success: Mapped[bool]
+    source: Mapped[str] = mapped_column(sa.String(100))
+    note: Mapped[str | None] = mapped_column(sa.Text)
+    created_at: Mapped[datetime] = mapped_column(sa.DateTime(timezone=True), server_default=sa.func.now())
+
+
+class PartTagRow(Base):
+    """A user tag of a stored part ('handle', 'pour', 'avoid'); one row per (part, tag)."""
+
+    __tablename__ = "part_tags"
+
+    part_id: Mapped[int] = mapped_column(sa.ForeignKey("parts.id", ondelete="CASCADE"), primary_key=True)
+    tag: Mapped[str] = mapped_column(sa.String(50), primary_key=True)
+
+
+class GraspTagRow(Base):
+    """A user tag of a stored grasp; one row per (grasp, tag)."""
+
+    __tablename__ = "grasp_tags"
+
+    grasp_id: Mapped[int] = mapped_column(sa.ForeignKey("grasps.id", ondelete="CASCADE"), primary_key=True)
+    tag: Mapped[str] = mapped_column(sa.String(50), primary_key=True)
+
+
+class JobRow(Base):
+    """A queued store of one mesh (POST /parts?async=true, `gtp ingest --workers`), run by `gtp worker`.
+
+    state    : queued | running | done | failed
+    progress : 0..1, with `message` naming the stage (reading, segmenting, planning, storing)
+    mesh     : the uploaded bytes until the job ends (the broker message carries only the id)
+    params   : the POST /parts fields (grasps_per_part, mu, gripper, gripper_width)
+    problem  : the problem detail {type, title, status, detail} of a failed job
+    attempts : deliveries to a worker; above 1 when a worker died mid-job and the job was re-delivered
+    """
+
+    __tablename__ = "jobs"
+
+    id: Mapped[str] = mapped_column(sa.String(32), primary_key=True)
+    sha256: Mapped[str] = mapped_column(sa.String(64), unique=True)
+    state: Mapped[str] = mapped_column(sa.String(16), index=True)
+    progress: Mapped[float] = mapped_column(sa.Float)
+    message: Mapped[str] = mapped_column(sa.String(200))
+    name: Mapped[str] = mapped_column(sa.String(200))
+    category: Mapped[str | None] = mapped_column(sa.String(100))
+    format: Mapped[str] = mapped_column(sa.String(8))
+    params: Mapped[dict] = mapped_column(sa.JSON)
+    mesh: Mapped[bytes | None] = mapped_column(sa.LargeBinary)
+    object_id: Mapped[int | None] = mapped_column(sa.ForeignKey("objects.id", ondelete="SET NULL"))
+    problem: Mapped[dict | None] = mapped_column(sa.JSON(none_as_null=True))
+    attempts: Mapped[int]
+    created_at: Mapped[datetime] = mapped_column(sa.DateTime(timezone=True), server_default=sa.func.now())
+    updated_at: Mapped[datetime] = mapped_column(sa.DateTime(timezone=True), server_default=sa.func.now())

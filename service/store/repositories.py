@@ -2,25 +2,31 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import zlib
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import sqlalchemy as sa
+from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session, contains_eager, defer, selectinload
 
 from gtp.grasps import Grasps
 from gtp.similarity import shape_distribution
 from gtp.superquadric import Superquadric
 from service.store import packing
-from service.store.models import GraspRow, ObjectRow, PartRow
+from service.store.models import GraspRow, GraspTagRow, ObjectRow, OutcomeRow, PartRow, PartTagRow
+
+# Ids per IN (...) list: well under SQLite's bound-parameter limit, however old the SQLite.
+_IN_CHUNK = 500
 
 
 @dataclass(frozen=True)
 class NewPart:
     """A part to store with its k grasps.
 
-    face_indices   : (f_p,) int faces of the object in this part (counted, not stored)
+    face_indices   : (f_p,) int faces of the object in this part (stored as the object's face_labels)
     points         : (n_p, 3) float surface sample (its D2 histogram and at most
                      packing.STORED_POINTS of it are stored)
     occupancy      : (N_BYTES,) uint8 packed occupancy bits
@@ -86,11 +92,20 @@ def insert_object(
     n_faces: int,
     watertight: bool,
     parts: Sequence[NewPart],
+    vertices: np.ndarray | None = None,
+    faces: np.ndarray | None = None,
 ) -> ObjectRow:
-    """The new object row with its parts and grasps, flushed (ids assigned) but not committed."""
+    """The new object row with its parts and grasps, flushed (ids assigned) but not committed.
+
+    vertices (v, 3) float and faces (f, 3) int: the cleaned mesh the parts index, stored compressed.
+    """
     row = ObjectRow(
         name=name, category=category, sha256=sha256, format=format, n_faces=n_faces, watertight=watertight
     )
+    if vertices is not None and faces is not None:
+        row.mesh_vertices = _pack(np.asarray(vertices, dtype=np.float64))
+        row.mesh_faces = _pack(np.asarray(faces, dtype=np.int32))
+        row.face_labels = _pack(face_labels_of(len(faces), parts))
     for part in parts:
         row.parts.append(_part_row(part))
     session.add(row)
@@ -103,6 +118,14 @@ def insert_object(
     if grasp_rows:
         session.execute(sa.insert(GraspRow), grasp_rows)
     return row
+
+
+def face_labels_of(n_faces: int, parts: Sequence[NewPart]) -> np.ndarray:
+    """(n_faces,) int16 the part index of each face of the object, -1 where no part holds it."""
+    labels = np.full(n_faces, -1, dtype=np.int16)
+    for part in parts:
+        labels[np.asarray(part.face_indices, dtype=np.int64)] = part.index
+    return labels
 
 
 def _part_row(part: NewPart) -> PartRow:
@@ -130,11 +153,15 @@ def _part_row(part: NewPart) -> PartRow:
 
 def _grasp_rows(part: NewPart, part_id: int) -> list[dict]:
     """The grasps table rows of a new part's grasps."""
-    g = part.grasps
-    records = packing.pack_grasps(
-        g.contacts, g.normals, g.faces, g.quality, part.pose, part.robust_quality, part.clearance
-    )
+    records = _records(part.grasps, part.pose, part.robust_quality, part.clearance)
     return [{"part_id": part_id, "data": record.tobytes()} for record in records]
+
+
+def _records(
+    g: Grasps, pose: np.ndarray | None, robust_quality: np.ndarray | None, clearance: np.ndarray | None
+) -> np.ndarray:
+    """(k,) packing.GRASP_RECORD records of k grasps (the grasps.data values)."""
+    return packing.pack_grasps(g.contacts, g.normals, g.faces, g.quality, pose, robust_quality, clearance)
 
 
 def list_objects(session: Session, *, limit: int, offset: int) -> list[ObjectRow]:
@@ -160,6 +187,32 @@ def count_rows(session: Session) -> tuple[int, int]:
     return int(n_objects), int(n_parts)
 
 
+def object_mesh(session: Session, object_id: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """(v, 3) float vertices and (f, 3) int faces of the stored object's cleaned mesh; None when the object
+    was stored before its mesh was kept (or does not exist)."""
+    row = session.execute(
+        sa.select(ObjectRow.mesh_vertices, ObjectRow.mesh_faces).where(ObjectRow.id == object_id)
+    ).one_or_none()
+    if row is None or row.mesh_vertices is None or row.mesh_faces is None:
+        return None
+    vertices = np.frombuffer(zlib.decompress(row.mesh_vertices), dtype=np.float64).reshape(-1, 3)
+    faces = np.frombuffer(zlib.decompress(row.mesh_faces), dtype=np.int32).reshape(-1, 3)
+    return vertices.copy(), faces.astype(np.int64)
+
+
+def object_face_labels(session: Session, object_id: int) -> np.ndarray | None:
+    """(f,) int the part index of each face of the stored object's cleaned mesh (-1 for none); None when
+    the object was stored before its mesh was kept (or does not exist)."""
+    labels = session.scalar(sa.select(ObjectRow.face_labels).where(ObjectRow.id == object_id))
+    if labels is None:
+        return None
+    return np.frombuffer(zlib.decompress(labels), dtype=np.int16).astype(np.int64)
+
+
+def _pack(array: np.ndarray) -> bytes:
+    return zlib.compress(np.ascontiguousarray(array).tobytes(), 6)
+
+
 # ---- parts --------------------------------------------------------------------------------------
 def list_parts(
     session: Session, *, limit: int, offset: int, category: str | None, after_id: int = 0
@@ -173,9 +226,22 @@ def list_parts(
 
 def get_part(session: Session, part_id: int) -> PartRow | None:
     query = (
-        sa.select(PartRow).where(PartRow.id == part_id).options(*_blobs_deferred(), _grasps_with_their_part())
+        sa.select(PartRow)
+        .where(PartRow.id == part_id)
+        .options(*_blobs_deferred(), _grasps_with_their_part(), selectinload(PartRow.tag_rows))
     )
     return session.scalars(query).one_or_none()
+
+
+def get_parts_of_object(session: Session, object_id: int) -> list[PartRow]:
+    """The object's parts by index (no grasps, no blobs)."""
+    query = (
+        sa.select(PartRow)
+        .where(PartRow.object_id == object_id)
+        .options(*_blobs_deferred())
+        .order_by(PartRow.index)
+    )
+    return list(session.scalars(query))
 
 
 def get_parts_with_grasps(session: Session, part_ids: Sequence[int]) -> dict[int, PartRow]:
@@ -185,7 +251,7 @@ def get_parts_with_grasps(session: Session, part_ids: Sequence[int]) -> dict[int
     query = (
         sa.select(PartRow)
         .where(PartRow.id.in_([int(i) for i in part_ids]))
-        .options(_grasps_with_their_part(), selectinload(PartRow.object))
+        .options(_grasps_with_their_part(), selectinload(PartRow.object), selectinload(PartRow.tag_rows))
     )
     return {row.id: row for row in session.scalars(query)}
 
@@ -219,6 +285,154 @@ def load_occupancy(
         object_ids=np.fromiter((r.object_id for r in rows), dtype=np.int64, count=len(rows)),
         bits=bits,
     )
+
+
+# ---- grasps and what is known of them ------------------------------------------------------------
+def get_grasp(session: Session, grasp_id: int) -> GraspRow | None:
+    """One stored grasp with its tags and its part (for the object id)."""
+    query = (
+        sa.select(GraspRow)
+        .where(GraspRow.id == grasp_id)
+        .options(selectinload(GraspRow.tag_rows), selectinload(GraspRow.part).options(*_blobs_deferred()))
+    )
+    return session.scalars(query).one_or_none()
+
+
+def add_grasps(
+    session: Session,
+    part_ids: Sequence[int],
+    grasps: Grasps,
+    pose: np.ndarray,
+    robust_quality: np.ndarray,
+    gripper: str | None,
+) -> list[int]:
+    """Ids of k new grasps, in order: (k,) part ids, k Grasps, (k, 4, 4) poses, (k,) robust quality.
+
+    Each part's n_grasps grows by the grasps added to it.
+    """
+    k = len(part_ids)
+    if k == 0:
+        return []
+    records = _records(grasps, pose, robust_quality, None)
+    # The gripper label is the part's; a grasp keeps its own only where it differs (an import for
+    # another gripper than the part's grasps were planned for).
+    ids_asked = sorted({int(p) for p in part_ids})
+    planned_for = dict(
+        session.execute(sa.select(PartRow.id, PartRow.gripper).where(PartRow.id.in_(ids_asked))).all()
+    )
+    rows = [
+        {
+            "part_id": int(p),
+            "data": record.tobytes(),
+            "own_gripper": None if planned_for.get(int(p)) == gripper else gripper,
+        }
+        for p, record in zip(part_ids, records, strict=True)
+    ]
+    ids = session.scalars(sa.insert(GraspRow).returning(GraspRow.id, sort_by_parameter_order=True), rows)
+    added = np.bincount(np.asarray(part_ids, dtype=np.int64))
+    for part_id in np.flatnonzero(added):
+        session.execute(
+            sa.update(PartRow)
+            .where(PartRow.id == int(part_id))
+            .values(n_grasps=PartRow.n_grasps + int(added[part_id]))
+        )
+    return [int(i) for i in ids]
+
+
+def add_outcomes(
+    session: Session,
+    grasp_ids: Sequence[int],
+    successes: Sequence[bool],
+    source: str,
+    note: str | None = None,
+) -> int:
+    """How many outcomes were added: one trial of each grasp id (repeats allowed), all from one source."""
+    if len(grasp_ids) != len(successes):
+        raise ValueError(f"{len(grasp_ids)} grasp ids but {len(successes)} successes; give one per grasp")
+    rows = [
+        {"grasp_id": int(g), "success": bool(s), "source": source, "note": note}
+        for g, s in zip(grasp_ids, successes, strict=True)
+    ]
+    if rows:
+        session.execute(sa.insert(OutcomeRow), rows)
+    return len(rows)
+
+
+def outcome_counts(session: Session, grasp_ids: Iterable[int]) -> dict[int, tuple[int, int]]:
+    """(trials, successes) per grasp id asked for; grasps never tried are absent."""
+    counts: dict[int, tuple[int, int]] = {}
+    for chunk in _chunks(grasp_ids):
+        query = (
+            sa.select(
+                OutcomeRow.grasp_id,
+                sa.func.count(),
+                sa.func.sum(sa.case((OutcomeRow.success, 1), else_=0)),
+            )
+            .where(OutcomeRow.grasp_id.in_(chunk))
+            .group_by(OutcomeRow.grasp_id)
+        )
+        for grasp_id, trials, successes in session.execute(query):
+            counts[int(grasp_id)] = (int(trials), int(successes or 0))
+    return counts
+
+
+def grasp_exists(session: Session, grasp_id: int) -> bool:
+    return session.scalar(sa.select(GraspRow.id).where(GraspRow.id == grasp_id)) is not None
+
+
+# ---- tags ---------------------------------------------------------------------------------------
+def tag_part(session: Session, part_id: int, tags: Sequence[str], *, replace: bool) -> list[str] | None:
+    """The part's tags after adding (or, with replace, setting) these; None when there is no such part."""
+    if session.scalar(sa.select(PartRow.id).where(PartRow.id == part_id)) is None:
+        return None
+    return _tag(session, PartTagRow, PartTagRow.part_id, "part_id", part_id, tags, replace)
+
+
+def tag_grasp(session: Session, grasp_id: int, tags: Sequence[str], *, replace: bool) -> list[str] | None:
+    """The grasp's tags after adding (or, with replace, setting) these; None when there is no such grasp."""
+    if not grasp_exists(session, grasp_id):
+        return None
+    return _tag(session, GraspTagRow, GraspTagRow.grasp_id, "grasp_id", grasp_id, tags, replace)
+
+
+def _tag(
+    session: Session,
+    table: type[PartTagRow] | type[GraspTagRow],
+    key: Any,  # the tag table's id column
+    name: str,
+    row_id: int,
+    tags: Sequence[str],
+    replace: bool,
+) -> list[str]:
+    """The row's tags, sorted, after the write; a repeated tag (even a concurrent one) is kept once."""
+    if replace:
+        session.execute(sa.delete(table).where(key == row_id))
+    if tags:
+        insert = postgresql.insert if session.get_bind().dialect.name == "postgresql" else sqlite.insert
+        rows = [{name: row_id, "tag": t} for t in sorted(set(tags))]
+        session.execute(insert(table).on_conflict_do_nothing(), rows)
+    return list(session.scalars(sa.select(table.tag).where(key == row_id).order_by(table.tag)))
+
+
+def tags_of_grasps(session: Session, grasp_ids: Iterable[int]) -> dict[int, frozenset[str]]:
+    """The tags of each grasp asked for; untagged grasps are absent."""
+    found: dict[int, set[str]] = {}
+    for chunk in _chunks(grasp_ids):
+        query = sa.select(GraspTagRow.grasp_id, GraspTagRow.tag).where(GraspTagRow.grasp_id.in_(chunk))
+        for grasp_id, tag in session.execute(query):
+            found.setdefault(int(grasp_id), set()).add(tag)
+    return {k: frozenset(v) for k, v in found.items()}
+
+
+def tags_of(row: PartRow | GraspRow) -> list[str]:
+    """A loaded part's or grasp's tags, sorted."""
+    return [t.tag for t in row.tag_rows]
+
+
+def _chunks(ids: Iterable[int]) -> Iterator[list[int]]:
+    unique = sorted({int(i) for i in ids})
+    for start in range(0, len(unique), _IN_CHUNK):
+        yield unique[start : start + _IN_CHUNK]
 
 
 # ---- rows to values -----------------------------------------------------------------------------
@@ -296,5 +510,6 @@ def _parts_without_blobs():  # type: ignore[no-untyped-def]
 
 
 def _grasps_with_their_part():  # type: ignore[no-untyped-def]
-    # A grasp's gripper is its part's: the back-reference is set from the identity map, no query.
-    return selectinload(PartRow.grasps).selectinload(GraspRow.part)
+    # A grasp's gripper is (mostly) its part's: the back-reference is set from the identity map, no query.
+    grasps = selectinload(PartRow.grasps)
+    return grasps.options(selectinload(GraspRow.part), selectinload(GraspRow.tag_rows))

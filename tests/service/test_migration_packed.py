@@ -1,9 +1,11 @@
-"""Migration 0005 (packed storage) on a database holding 0002 rows: every part and grasp survives."""
+"""Migration 0005 (packed storage) on a database holding 0002 rows (and 0003's knowledge of them):
+every part, grasp, outcome and tag survives, and the parts' face indices become the object's labels."""
 
 from __future__ import annotations
 
 import json
 import os
+import zlib
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -91,14 +93,37 @@ def _insert_0002_rows(engine: sa.Engine, points: np.ndarray) -> list[dict]:
     return grasps
 
 
+def _insert_0004_knowledge(engine: sa.Engine) -> None:
+    """The object's kept mesh (0003: 6 faces, the part holds faces 0-2), an outcome and tags."""
+    mesh_faces = zlib.compress(np.arange(18, dtype=np.int32).tobytes())
+    with engine.begin() as db:
+        db.execute(sa.text("UPDATE objects SET mesh_faces = :f WHERE id = 2"), {"f": mesh_faces})
+        db.execute(sa.text("INSERT INTO outcomes (grasp_id, success, source) VALUES (10, true, 'robot')"))
+        db.execute(sa.text("INSERT INTO grasp_tags (grasp_id, tag) VALUES (13, 'pour')"))
+        db.execute(sa.text("INSERT INTO part_tags (part_id, tag) VALUES (5, 'handle')"))
+
+
+def _knowledge(engine: sa.Engine) -> tuple[list, list, list]:
+    with engine.connect() as db:
+        return (
+            db.execute(sa.text("SELECT grasp_id, success, source FROM outcomes")).all(),
+            db.execute(sa.text("SELECT grasp_id, tag FROM grasp_tags")).all(),
+            db.execute(sa.text("SELECT part_id, tag FROM part_tags")).all(),
+        )
+
+
 def test_upgrade_from_0002_keeps_every_part_and_grasp(empty_url: str) -> None:
     upgrade(empty_url, "0002")
     engine = sa.create_engine(empty_url)
     points = np.random.default_rng(0).normal(size=(1000, 3)) * [0.01, 0.02, 0.05]
     before = _insert_0002_rows(engine, points)
+    upgrade(empty_url, "0004")
+    _insert_0004_knowledge(engine)
     upgrade(empty_url)
     try:
+        outcomes, grasp_tags, part_tags = _knowledge(engine)
         with Session(engine) as session:
+            labels = repositories.object_face_labels(session, 2)
             row = repositories.get_parts_with_grasps(session, [5])[5]
             grasps, ids = repositories.grasps_of(row)
             stored = repositories.object_grasps(session, 2)
@@ -124,22 +149,34 @@ def test_upgrade_from_0002_keeps_every_part_and_grasp(empty_url: str) -> None:
     assert len(stored_points) == STORED_POINTS
     assert np.array_equal(stored_points, subsample(full, STORED_POINTS))
     assert np.array_equal(d2, shape_distribution(full))
-    # Structural: no JSON left for grasp arrays, no unread face indices.
-    assert set(columns) == {"id", "part_id", "data"}
+    # Knowledge of the grasps and parts stays; the face indices are now the object's face labels.
+    assert [tuple(r) for r in outcomes] == [(10, True, "robot")]
+    assert [tuple(r) for r in grasp_tags] == [(13, "pour")] and [tuple(r) for r in part_tags] == [
+        (5, "handle")
+    ]
+    assert labels is not None and labels.tolist() == [0, 0, 0, -1, -1, -1]
+    # Structural: no JSON left for grasp arrays (gripper: only a grasp's own, null here), no face indices.
+    assert set(columns) == {"id", "part_id", "data", "gripper"}
     assert "face_indices" not in part_columns
 
 
-def test_downgrade_to_0002_gives_back_the_grasp_columns(empty_url: str) -> None:
+def test_downgrade_to_0004_gives_back_the_grasp_columns(empty_url: str) -> None:
     upgrade(empty_url, "0002")
     engine = sa.create_engine(empty_url)
     before = _insert_0002_rows(engine, np.random.default_rng(1).normal(size=(50, 3)))
+    upgrade(empty_url, "0004")
+    _insert_0004_knowledge(engine)
     upgrade(empty_url)
-    command.downgrade(alembic_config(empty_url), "0002")
+    command.downgrade(alembic_config(empty_url), "0004")
     try:
+        outcomes, grasp_tags, part_tags = _knowledge(engine)
         with engine.connect() as db:
             rows = db.execute(sa.text("SELECT id, contacts, pose, gripper FROM grasps ORDER BY id")).all()
+            face_indices = db.execute(sa.text("SELECT face_indices FROM parts WHERE id = 5")).scalar_one()
     finally:
         engine.dispose()
+    assert np.frombuffer(face_indices, dtype=np.int32).tolist() == [0, 1, 2]
+    assert len(outcomes) == len(grasp_tags) == len(part_tags) == 1
     assert [r.id for r in rows] == [g["id"] for g in before]
     contacts = [json.loads(r.contacts) if isinstance(r.contacts, str) else r.contacts for r in rows]
     assert contacts == [g["contacts"] for g in before]
