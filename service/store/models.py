@@ -1,12 +1,16 @@
-"""Tables: objects (with their cleaned mesh), their parts (superquadric, occupancy bits, faces, sample
-points), grasps, what is known of grasps (outcomes of trials) and user tags of parts and grasps."""
+"""Tables: objects (with their cleaned mesh and its face labels), their parts (superquadric, occupancy
+bits, surface sample, D2), grasps (one packed record each), what is known of grasps (outcomes of
+trials) and user tags of parts and grasps."""
 
 from __future__ import annotations
 
 from datetime import datetime
 
+import numpy as np
 import sqlalchemy as sa
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
+
+from service.store.packing import GRASP_RECORD, decimals_of, poses_of
 
 NAMING = {
     "ix": "ix_%(column_0_label)s",
@@ -25,8 +29,9 @@ class ObjectRow(Base):
     """A stored object: one uploaded mesh, identified by the sha256 of its bytes.
 
     mesh_vertices : zlib-compressed float64 bytes, (v, 3) vertices of the cleaned mesh (uploaded frame)
-    mesh_faces    : zlib-compressed int32 bytes, (f, 3) faces; the parts' face_indices index these
-    Both null for objects stored before revision 0003; deferred (loaded only when asked for).
+    mesh_faces    : zlib-compressed int32 bytes, (f, 3) faces
+    face_labels   : zlib-compressed int16 bytes, (f,) the part index of each face (-1 for none)
+    All three null for objects stored before revision 0003; deferred (loaded only when asked for).
     """
 
     __tablename__ = "objects"
@@ -43,6 +48,7 @@ class ObjectRow(Base):
     created_at: Mapped[datetime] = mapped_column(sa.DateTime(timezone=True), server_default=sa.func.now())
     mesh_vertices: Mapped[bytes | None] = mapped_column(sa.LargeBinary, deferred=True)
     mesh_faces: Mapped[bytes | None] = mapped_column(sa.LargeBinary, deferred=True)
+    face_labels: Mapped[bytes | None] = mapped_column(sa.LargeBinary, deferred=True)
 
     parts: Mapped[list[PartRow]] = relationship(
         back_populates="object", order_by="PartRow.index", passive_deletes=True, cascade="all, delete-orphan"
@@ -52,10 +58,12 @@ class ObjectRow(Base):
 class PartRow(Base):
     """One part of a stored object.
 
-    rotation     : 9 floats, world_from_part by rows
-    occupancy    : gtp.similarity.N_BYTES packed bits used for ranking
-    face_indices : int32 bytes, the object's faces in this part
-    points       : float32 bytes, (n, 3) surface sample of the part
+    rotation           : 9 floats, world_from_part by rows
+    occupancy          : gtp.similarity.N_BYTES packed bits used for ranking
+    points             : float32 bytes, (n, 3) surface sample of the part, n <= packing.STORED_POINTS
+    shape_distribution : float64 bytes, (gtp.similarity.D2_BINS,) D2 histogram of the full sample
+    gripper            : the gripper its grasps were planned for: a preset name, or the custom
+                         gripper's JSON (null for grasps stored before v2)
     """
 
     __tablename__ = "parts"
@@ -74,8 +82,9 @@ class PartRow(Base):
     n_faces: Mapped[int]
     n_grasps: Mapped[int]
     occupancy: Mapped[bytes] = mapped_column(sa.LargeBinary)
-    face_indices: Mapped[bytes] = mapped_column(sa.LargeBinary)
     points: Mapped[bytes] = mapped_column(sa.LargeBinary)
+    shape_distribution: Mapped[bytes] = mapped_column(sa.LargeBinary)
+    gripper: Mapped[str | None] = mapped_column(sa.Text)
 
     object: Mapped[ObjectRow] = relationship(back_populates="parts")
     grasps: Mapped[list[GraspRow]] = relationship(
@@ -87,12 +96,13 @@ class PartRow(Base):
 
 
 class GraspRow(Base):
-    """One stored grasp of a part: contacts and normals as 6 floats each (jaw 1 then jaw 2).
+    """One stored grasp of a part: its id, and its arrays packed in one record (service.store.packing).
 
-    pose           : 16 floats, the 4x4 mesh_from_gripper pose by rows (null for grasps stored before v2)
-    robust_quality : probability of force closure under noise (gtp.robust), null before v2
-    clearance      : lower bound on the opened gripper's distance to the object, metres, null before v2
-    gripper        : the gripper planned for: a preset name, or the custom gripper's JSON
+    The properties read the record as the columns it replaced did: contacts and normals as 6 floats
+    (jaw 1 then jaw 2), pose as 16 floats by rows, None where a grasp stored before v2 has no pose,
+    robust quality or clearance; gripper is the part's unless the grasp has its own (own_gripper, the
+    `gripper` column: set only for a grasp imported for another gripper than its part was planned for).
+    Float32 fields come back as the shortest decimal that is the same float32 (0.97, not 0.9700000286).
     """
 
     __tablename__ = "grasps"
@@ -100,20 +110,63 @@ class GraspRow(Base):
 
     id: Mapped[int] = mapped_column(primary_key=True)
     part_id: Mapped[int] = mapped_column(sa.ForeignKey("parts.id", ondelete="CASCADE"), index=True)
-    contacts: Mapped[list[float]] = mapped_column(sa.JSON)
-    normals: Mapped[list[float]] = mapped_column(sa.JSON)
-    faces: Mapped[list[int]] = mapped_column(sa.JSON)
-    width: Mapped[float] = mapped_column(sa.Float)
-    quality: Mapped[float] = mapped_column(sa.Float)
-    pose: Mapped[list[float] | None] = mapped_column(sa.JSON(none_as_null=True))
-    robust_quality: Mapped[float | None] = mapped_column(sa.Float)
-    clearance: Mapped[float | None] = mapped_column(sa.Float)
-    gripper: Mapped[str | None] = mapped_column(sa.Text)
+    data: Mapped[bytes] = mapped_column(sa.LargeBinary)
+    own_gripper: Mapped[str | None] = mapped_column("gripper", sa.Text)
 
     part: Mapped[PartRow] = relationship(back_populates="grasps")
     tag_rows: Mapped[list[GraspTagRow]] = relationship(
         order_by="GraspTagRow.tag", passive_deletes=True, cascade="all, delete-orphan"
     )
+
+    @property
+    def record(self) -> np.void:
+        return np.frombuffer(self.data, dtype=GRASP_RECORD)[0]
+
+    @property
+    def contacts(self) -> list[float]:
+        return self.record["contacts"].ravel().tolist()
+
+    @property
+    def normals(self) -> list[float]:
+        return _decimals(self.record["normals"])
+
+    @property
+    def faces(self) -> list[int]:
+        return self.record["faces"].tolist()
+
+    @property
+    def width(self) -> float:
+        contacts = self.record["contacts"][None]  # (1, 2, 3): the very formula of gtp.grasps.Grasps.width
+        return float(np.linalg.norm(contacts[:, 1] - contacts[:, 0], axis=1)[0])
+
+    @property
+    def quality(self) -> float:
+        return float(self.record["quality"])
+
+    @property
+    def pose(self) -> list[float] | None:
+        pose = poses_of(np.frombuffer(self.data, dtype=GRASP_RECORD))[0]
+        return None if np.isnan(pose).any() else pose.ravel().tolist()
+
+    @property
+    def robust_quality(self) -> float | None:
+        return _value(self.record["robust_quality"])
+
+    @property
+    def clearance(self) -> float | None:
+        return _value(self.record["clearance"])
+
+    @property
+    def gripper(self) -> str | None:
+        return self.own_gripper if self.own_gripper is not None else self.part.gripper
+
+
+def _value(x: np.floating) -> float | None:
+    return None if np.isnan(x) else _decimals(x)[0]
+
+
+def _decimals(values: np.ndarray | np.floating) -> list[float]:
+    return decimals_of(np.ravel(values)).tolist()
 
 
 class OutcomeRow(Base):

@@ -10,10 +10,12 @@ from typing import Any
 import numpy as np
 import sqlalchemy as sa
 from sqlalchemy.dialects import postgresql, sqlite
-from sqlalchemy.orm import Session, defer, selectinload
+from sqlalchemy.orm import Session, contains_eager, defer, selectinload
 
 from gtp.grasps import Grasps
+from gtp.similarity import shape_distribution
 from gtp.superquadric import Superquadric
+from service.store import packing
 from service.store.models import GraspRow, GraspTagRow, ObjectRow, OutcomeRow, PartRow, PartTagRow
 
 # Ids per IN (...) list: well under SQLite's bound-parameter limit, however old the SQLite.
@@ -24,8 +26,9 @@ _IN_CHUNK = 500
 class NewPart:
     """A part to store with its k grasps.
 
-    face_indices   : (f_p,) int faces of the object in this part
-    points         : (n_p, 3) float surface sample
+    face_indices   : (f_p,) int faces of the object in this part (stored as the object's face_labels)
+    points         : (n_p, 3) float surface sample (its D2 histogram and at most
+                     packing.STORED_POINTS of it are stored)
     occupancy      : (N_BYTES,) uint8 packed occupancy bits
     pose           : (k, 4, 4) float mesh_from_gripper poses of the grasps, or None (not stored)
     robust_quality : (k,) float, clearance : (k,) float, or None
@@ -102,25 +105,9 @@ def insert_object(
     if vertices is not None and faces is not None:
         row.mesh_vertices = _pack(np.asarray(vertices, dtype=np.float64))
         row.mesh_faces = _pack(np.asarray(faces, dtype=np.int32))
+        row.face_labels = _pack(face_labels_of(len(faces), parts))
     for part in parts:
-        sq = part.superquadric
-        row.parts.append(
-            PartRow(
-                index=int(part.index),
-                e1=float(sq.shape[0]),
-                e2=float(sq.shape[1]),
-                a1=float(sq.scale[0]),
-                a2=float(sq.scale[1]),
-                a3=float(sq.scale[2]),
-                rotation=sq.rotation.ravel().tolist(),
-                translation=sq.translation.tolist(),
-                n_faces=int(len(part.face_indices)),
-                n_grasps=len(part.grasps),
-                occupancy=np.ascontiguousarray(part.occupancy, dtype=np.uint8).tobytes(),
-                face_indices=np.ascontiguousarray(part.face_indices, dtype=np.int32).tobytes(),
-                points=np.ascontiguousarray(part.points, dtype=np.float32).tobytes(),
-            )
-        )
+        row.parts.append(_part_row(part))
     session.add(row)
     session.flush()
     # Grasps go in as one multi-row INSERT rather than one ORM object each: the write lock is held for
@@ -133,33 +120,48 @@ def insert_object(
     return row
 
 
+def face_labels_of(n_faces: int, parts: Sequence[NewPart]) -> np.ndarray:
+    """(n_faces,) int16 the part index of each face of the object, -1 where no part holds it."""
+    labels = np.full(n_faces, -1, dtype=np.int16)
+    for part in parts:
+        labels[np.asarray(part.face_indices, dtype=np.int64)] = part.index
+    return labels
+
+
+def _part_row(part: NewPart) -> PartRow:
+    """The parts table row of a new part (its grasps go in separately)."""
+    sq = part.superquadric
+    points = np.asarray(part.points, dtype=np.float32)
+    return PartRow(
+        index=int(part.index),
+        e1=float(sq.shape[0]),
+        e2=float(sq.shape[1]),
+        a1=float(sq.scale[0]),
+        a2=float(sq.scale[1]),
+        a3=float(sq.scale[2]),
+        rotation=sq.rotation.ravel().tolist(),
+        translation=sq.translation.tolist(),
+        n_faces=int(len(part.face_indices)),
+        n_grasps=len(part.grasps),
+        occupancy=np.ascontiguousarray(part.occupancy, dtype=np.uint8).tobytes(),
+        points=packing.sample_points(points).tobytes(),
+        # Of the sample as stored before (float32), so ranking sees the histogram it always computed.
+        shape_distribution=shape_distribution(points).astype("<f8").tobytes(),
+        gripper=part.gripper,
+    )
+
+
 def _grasp_rows(part: NewPart, part_id: int) -> list[dict]:
     """The grasps table rows of a new part's grasps."""
-    rows = _grasp_columns(part.grasps, part.pose, part.robust_quality, part.clearance, part.gripper)
-    return [{"part_id": part_id, **row} for row in rows]
+    records = _records(part.grasps, part.pose, part.robust_quality, part.clearance)
+    return [{"part_id": part_id, "data": record.tobytes()} for record in records]
 
 
-def _grasp_columns(
-    g: Grasps,
-    pose: np.ndarray | None,
-    robust_quality: np.ndarray | None,
-    clearance: np.ndarray | None,
-    gripper: str | None,
-) -> list[dict]:
-    """The grasps table columns (all but part_id) of k grasps, one dict per grasp."""
-    k = len(g)
-    columns: dict[str, list] = {
-        "contacts": g.contacts.reshape(-1, 6).tolist(),
-        "normals": g.normals.reshape(-1, 6).tolist(),
-        "faces": g.faces.reshape(-1, 2).tolist(),
-        "width": g.width.tolist(),
-        "quality": g.quality.tolist(),
-        "pose": [None] * k if pose is None else pose.reshape(-1, 16).tolist(),
-        "robust_quality": [None] * k if robust_quality is None else robust_quality.tolist(),
-        "clearance": [None] * k if clearance is None else clearance.tolist(),
-        "gripper": [gripper] * k,
-    }
-    return [{name: values[i] for name, values in columns.items()} for i in range(k)]
+def _records(
+    g: Grasps, pose: np.ndarray | None, robust_quality: np.ndarray | None, clearance: np.ndarray | None
+) -> np.ndarray:
+    """(k,) packing.GRASP_RECORD records of k grasps (the grasps.data values)."""
+    return packing.pack_grasps(g.contacts, g.normals, g.faces, g.quality, pose, robust_quality, clearance)
 
 
 def list_objects(session: Session, *, limit: int, offset: int) -> list[ObjectRow]:
@@ -198,13 +200,25 @@ def object_mesh(session: Session, object_id: int) -> tuple[np.ndarray, np.ndarra
     return vertices.copy(), faces.astype(np.int64)
 
 
+def object_face_labels(session: Session, object_id: int) -> np.ndarray | None:
+    """(f,) int the part index of each face of the stored object's cleaned mesh (-1 for none); None when
+    the object was stored before its mesh was kept (or does not exist)."""
+    labels = session.scalar(sa.select(ObjectRow.face_labels).where(ObjectRow.id == object_id))
+    if labels is None:
+        return None
+    return np.frombuffer(zlib.decompress(labels), dtype=np.int16).astype(np.int64)
+
+
 def _pack(array: np.ndarray) -> bytes:
     return zlib.compress(np.ascontiguousarray(array).tobytes(), 6)
 
 
 # ---- parts --------------------------------------------------------------------------------------
-def list_parts(session: Session, *, limit: int, offset: int, category: str | None) -> list[PartRow]:
-    query = sa.select(PartRow).options(*_blobs_deferred()).order_by(PartRow.id)
+def list_parts(
+    session: Session, *, limit: int, offset: int, category: str | None, after_id: int = 0
+) -> list[PartRow]:
+    """Parts by id, from after after_id (keyset: an index range, however deep the page)."""
+    query = sa.select(PartRow).options(*_blobs_deferred()).where(PartRow.id > after_id).order_by(PartRow.id)
     if category is not None:
         query = query.join(ObjectRow).where(ObjectRow.category == category)
     return list(session.scalars(query.limit(limit).offset(offset)))
@@ -214,21 +228,17 @@ def get_part(session: Session, part_id: int) -> PartRow | None:
     query = (
         sa.select(PartRow)
         .where(PartRow.id == part_id)
-        .options(
-            *_blobs_deferred(),
-            selectinload(PartRow.grasps).selectinload(GraspRow.tag_rows),
-            selectinload(PartRow.tag_rows),
-        )
+        .options(*_blobs_deferred(), _grasps_with_their_part(), selectinload(PartRow.tag_rows))
     )
     return session.scalars(query).one_or_none()
 
 
 def get_parts_of_object(session: Session, object_id: int) -> list[PartRow]:
-    """The object's parts by index, with their face indices (no grasps)."""
+    """The object's parts by index (no grasps, no blobs)."""
     query = (
         sa.select(PartRow)
         .where(PartRow.object_id == object_id)
-        .options(defer(PartRow.points), defer(PartRow.occupancy))
+        .options(*_blobs_deferred())
         .order_by(PartRow.index)
     )
     return list(session.scalars(query))
@@ -241,11 +251,7 @@ def get_parts_with_grasps(session: Session, part_ids: Sequence[int]) -> dict[int
     query = (
         sa.select(PartRow)
         .where(PartRow.id.in_([int(i) for i in part_ids]))
-        .options(
-            selectinload(PartRow.grasps).selectinload(GraspRow.tag_rows),
-            selectinload(PartRow.object),
-            selectinload(PartRow.tag_rows),
-        )
+        .options(_grasps_with_their_part(), selectinload(PartRow.object), selectinload(PartRow.tag_rows))
     )
     return {row.id: row for row in session.scalars(query)}
 
@@ -259,20 +265,24 @@ def load_occupancy(
     session: Session, n_bytes: int, *, after_id: int = 0, skip: np.ndarray | None = None
 ) -> OccupancyTable:
     """The ranking key of every part with an id above after_id, except those in skip, by part id."""
-    rows = session.execute(
-        sa.select(PartRow.id, PartRow.object_id, PartRow.occupancy)
-        .where(PartRow.id > after_id)
-        .order_by(PartRow.id)
-    ).all()
+    # Through the connection: plain rows, without the ORM's per-row work (seconds at 10^6 parts).
+    rows = (
+        session.connection()
+        .execute(
+            sa.select(PartRow.id, PartRow.object_id, PartRow.occupancy)
+            .where(PartRow.id > after_id)
+            .order_by(PartRow.id)
+        )
+        .all()
+    )
     if skip is not None and len(skip):
         known = set(skip.tolist())
         rows = [r for r in rows if r.id not in known]
-    bits = np.zeros((len(rows), n_bytes), dtype=np.uint8)
-    for i, row in enumerate(rows):
-        bits[i] = np.frombuffer(row.occupancy, dtype=np.uint8)
+    # One join of the blobs and one frombuffer: a copy per row costs seconds at 10^6 parts.
+    bits = np.frombuffer(b"".join([r.occupancy for r in rows]), dtype=np.uint8).reshape(-1, n_bytes)
     return OccupancyTable(
-        part_ids=np.array([r.id for r in rows], dtype=np.int64),
-        object_ids=np.array([r.object_id for r in rows], dtype=np.int64),
+        part_ids=np.fromiter((r.id for r in rows), dtype=np.int64, count=len(rows)),
+        object_ids=np.fromiter((r.object_id for r in rows), dtype=np.int64, count=len(rows)),
         bits=bits,
     )
 
@@ -303,8 +313,21 @@ def add_grasps(
     k = len(part_ids)
     if k == 0:
         return []
-    columns = _grasp_columns(grasps, pose, robust_quality, None, gripper)
-    rows = [{"part_id": int(p), **c} for p, c in zip(part_ids, columns, strict=True)]
+    records = _records(grasps, pose, robust_quality, None)
+    # The gripper label is the part's; a grasp keeps its own only where it differs (an import for
+    # another gripper than the part's grasps were planned for).
+    ids_asked = sorted({int(p) for p in part_ids})
+    planned_for = dict(
+        session.execute(sa.select(PartRow.id, PartRow.gripper).where(PartRow.id.in_(ids_asked))).all()
+    )
+    rows = [
+        {
+            "part_id": int(p),
+            "data": record.tobytes(),
+            "own_gripper": None if planned_for.get(int(p)) == gripper else gripper,
+        }
+        for p, record in zip(part_ids, records, strict=True)
+    ]
     ids = session.scalars(sa.insert(GraspRow).returning(GraspRow.id, sort_by_parameter_order=True), rows)
     added = np.bincount(np.asarray(part_ids, dtype=np.int64))
     for part_id in np.flatnonzero(added):
@@ -424,12 +447,20 @@ def grasps_of(row: PartRow) -> tuple[Grasps, np.ndarray]:
     """The part's stored grasps and (k,) int their ids."""
     if not row.grasps:
         return Grasps.empty(), np.zeros(0, dtype=np.int64)
-    contacts = np.array([g.contacts for g in row.grasps], dtype=np.float64).reshape(-1, 2, 3)
-    normals = np.array([g.normals for g in row.grasps], dtype=np.float64).reshape(-1, 2, 3)
-    quality = np.array([g.quality for g in row.grasps], dtype=np.float64)
-    faces = np.array([g.faces for g in row.grasps], dtype=np.int64).reshape(-1, 2)
-    ids = np.array([g.id for g in row.grasps], dtype=np.int64)
-    return Grasps(contacts=contacts, normals=normals, quality=quality, faces=faces), ids
+    return _grasps_of(packing.unpack_grasps([g.data for g in row.grasps])), _ids_of(row.grasps)
+
+
+def _grasps_of(records: np.ndarray) -> Grasps:
+    return Grasps(
+        contacts=records["contacts"].astype(np.float64),
+        normals=packing.decimals_of(records["normals"]),
+        quality=records["quality"].astype(np.float64),
+        faces=records["faces"].astype(np.int64),
+    )
+
+
+def _ids_of(rows: Sequence[GraspRow]) -> np.ndarray:
+    return np.fromiter((g.id for g in rows), dtype=np.int64, count=len(rows))
 
 
 def object_grasps(session: Session, object_id: int) -> StoredGrasps:
@@ -439,6 +470,7 @@ def object_grasps(session: Session, object_id: int) -> StoredGrasps:
         .join(PartRow)
         .where(PartRow.object_id == object_id)
         .order_by(PartRow.index, GraspRow.id)
+        .options(contains_eager(GraspRow.part).load_only(PartRow.id, PartRow.gripper))
     )
     return stored_grasps_of(list(session.scalars(query)))
 
@@ -448,36 +480,36 @@ def stored_grasps_of(rows: Sequence[GraspRow]) -> StoredGrasps:
     if not rows:
         empty = np.zeros(0, dtype=np.int64)
         return StoredGrasps(empty, empty, Grasps.empty(), np.zeros((0, 4, 4)), np.zeros(0), [])
-    contacts = np.array([g.contacts for g in rows], dtype=np.float64).reshape(-1, 2, 3)
-    normals = np.array([g.normals for g in rows], dtype=np.float64).reshape(-1, 2, 3)
-    quality = np.array([g.quality for g in rows], dtype=np.float64)
-    faces = np.array([g.faces for g in rows], dtype=np.int64).reshape(-1, 2)
-    nan16 = [np.nan] * 16
-    pose = np.array([g.pose if g.pose is not None else nan16 for g in rows], dtype=np.float64)
-    robust = np.array([np.nan if g.robust_quality is None else g.robust_quality for g in rows])
+    records = packing.unpack_grasps([g.data for g in rows])
     return StoredGrasps(
-        part_ids=np.array([g.part_id for g in rows], dtype=np.int64),
-        ids=np.array([g.id for g in rows], dtype=np.int64),
-        grasps=Grasps(contacts=contacts, normals=normals, quality=quality, faces=faces),
-        pose=pose.reshape(-1, 4, 4),
-        robust_quality=robust,
+        part_ids=np.fromiter((g.part_id for g in rows), dtype=np.int64, count=len(rows)),
+        ids=_ids_of(rows),
+        grasps=_grasps_of(records),
+        pose=packing.poses_of(records),
+        robust_quality=packing.decimals_of(records["robust_quality"]),
         grippers=[g.gripper for g in rows],
     )
 
 
-def face_indices_of(row: PartRow) -> np.ndarray:
-    """(f_p,) int faces of the stored object in this part."""
-    return np.frombuffer(row.face_indices, dtype=np.int32).astype(np.int64)
-
-
 def points_of(row: PartRow) -> np.ndarray:
-    """(n_p, 3) float stored surface sample of the part."""
+    """(n_p, 3) float stored surface sample of the part (n_p <= packing.STORED_POINTS)."""
     return np.frombuffer(row.points, dtype=np.float32).reshape(-1, 3).astype(np.float64)
 
 
+def shape_distribution_of(row: PartRow) -> np.ndarray:
+    """(D2_BINS,) float the part's D2 histogram (gtp.similarity.shape_distribution), stored at insert."""
+    return np.frombuffer(row.shape_distribution, dtype="<f8").astype(np.float64)
+
+
 def _blobs_deferred() -> tuple:
-    return defer(PartRow.face_indices), defer(PartRow.points), defer(PartRow.occupancy)
+    return defer(PartRow.points), defer(PartRow.occupancy), defer(PartRow.shape_distribution)
 
 
 def _parts_without_blobs():  # type: ignore[no-untyped-def]
     return selectinload(ObjectRow.parts).options(*_blobs_deferred())
+
+
+def _grasps_with_their_part():  # type: ignore[no-untyped-def]
+    # A grasp's gripper is (mostly) its part's: the back-reference is set from the identity map, no query.
+    grasps = selectinload(PartRow.grasps)
+    return grasps.options(selectinload(GraspRow.part), selectinload(GraspRow.tag_rows))
