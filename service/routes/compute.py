@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, Any
 
-from fastapi import APIRouter, Form
+from fastapi import APIRouter, Form, UploadFile
 
 from gtp.defaults import DEFAULT_METHOD, DEFAULT_MU
+from gtp.meshfile import LoadedMesh
 from service import transfer, usecases, views
 from service.deps import (
     HEAVY,
@@ -24,6 +25,7 @@ from service.deps import (
 )
 from service.grippers import resolve_gripper
 from service.schemas import PlanOut, SegmentOut, TransferMethod, TransferOut, problem_responses
+from service.usecases import Service
 
 router = APIRouter(tags=["compute"], responses=problem_responses(413, 415, 422, 503), dependencies=[HEAVY])
 
@@ -76,18 +78,26 @@ def post_transfer(
     task: TaskField = None,
 ) -> dict:
     """Grasps for the mesh carried over from the most similar stored parts, posed for the gripper."""
+    outcome, loaded = transfer_upload(
+        svc, mesh, file_format, top_k=top_k, max_grasps=max_grasps, gripper=gripper,
+        gripper_width=gripper_width, mu=mu, exclude_object_ids=exclude_object_id or (), method=method,
+        rank_by=rank_by, task=task,
+    )  # fmt: skip
+    return {**views.transfer_view(outcome, loaded.watertight), "warnings": list(loaded.warnings)}
+
+
+def transfer_upload(
+    svc: Service,
+    mesh: UploadFile,
+    file_format: str | None,
+    *,
+    gripper: str | None,
+    gripper_width: float | None,
+    task: str | None = None,
+    **fields: Any,
+) -> tuple[transfer.TransferOutcome, LoadedMesh]:
+    """The transfer of an uploaded mesh with the fields of POST /transfer (also behind its viewer)."""
     hand = resolve_gripper(gripper, gripper_width)
     _, loaded = load_upload(svc, mesh, file_format)
-    outcome = transfer.transfer_mesh(
-        svc,
-        loaded.mesh,
-        top_k=top_k,
-        max_grasps=max_grasps,
-        gripper=hand,
-        mu=mu,
-        exclude_object_ids=exclude_object_id or (),
-        method=method,
-        rank_by=rank_by,
-        task=task.strip().lower() if task and task.strip() else None,
-    )
-    return {**views.transfer_view(outcome, loaded.watertight), "warnings": list(loaded.warnings)}
+    task = task.strip().lower() if task and task.strip() else None
+    return transfer.transfer_mesh(svc, loaded.mesh, gripper=hand, task=task, **fields), loaded

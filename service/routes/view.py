@@ -15,7 +15,8 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Form, Request
 from fastapi.responses import HTMLResponse
 
-from service import scene, transfer, usecases, views
+from gtp.defaults import DEFAULT_METHOD, DEFAULT_MU
+from service import scene, usecases, views
 from service.deps import (
     HEAVY,
     ExcludedIds,
@@ -24,12 +25,11 @@ from service.deps import (
     MeshField,
     MuField,
     ObjectId,
-    RankByField,
     Svc,
+    TransferRankByField,
     WidthField,
-    load_upload,
 )
-from service.grippers import resolve_gripper
+from service.routes.compute import transfer_upload
 from service.schemas import TransferMethod, problem_responses
 
 TEMPLATES = Path(__file__).resolve().parents[1] / "templates"
@@ -135,26 +135,18 @@ def view_transfer(
     max_grasps: Annotated[int, Form(ge=1, le=10_000)] = 100,
     gripper: GripperField = None,
     gripper_width: WidthField = None,
-    mu: MuField = 0.5,
-    rank_by: RankByField = "quality",
+    mu: MuField = DEFAULT_MU,
+    rank_by: TransferRankByField = None,
     exclude_object_id: ExcludedIds = None,
-    method: Annotated[TransferMethod, Form()] = "gtp",
+    method: Annotated[TransferMethod, Form()] = DEFAULT_METHOD,
     file_format: FormatField = None,
 ) -> HTMLResponse:
     """The fields of POST /transfer; an HTML page with the query parts, matches and grasps drawn."""
-    hand = resolve_gripper(gripper, gripper_width)
-    _, loaded = load_upload(svc, mesh, file_format)
-    outcome = transfer.transfer_mesh(
-        svc,
-        loaded.mesh,
-        top_k=top_k,
-        max_grasps=max_grasps,
-        gripper=hand,
-        mu=mu,
-        exclude_object_ids=exclude_object_id or (),
-        method=method,
+    outcome, loaded = transfer_upload(
+        svc, mesh, file_format, top_k=top_k, max_grasps=max_grasps, gripper=gripper,
+        gripper_width=gripper_width, mu=mu, exclude_object_ids=exclude_object_id or (), method=method,
         rank_by=rank_by,
-    )
+    )  # fmt: skip
     result = views.transfer_view(outcome, loaded.watertight)
     best = [p["matches"][0]["part_id"] for p in result["parts"] if p["matches"]]
     figure = scene.transfer_figure(
