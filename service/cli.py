@@ -8,7 +8,7 @@ A failure the user can fix (a missing file, a bad setting, a database that is no
 a refused mesh, an unreachable server) is one line on stderr, `error: ...` with the fix, and exit code 2.
 
 The geometry, the web app and the database are imported inside the commands that use them, not here:
-measured on this machine, `gtp --help` takes 0.2 s this way and 1.8 s when they load at start-up.
+measured on this machine, `gtp --help` takes 0.2 s this way, and importing them costs another 1.8 s.
 """
 
 from __future__ import annotations
