@@ -64,6 +64,7 @@ def downgrade() -> None:
     op.drop_table("part_tags")
     op.drop_index("ix_outcomes_grasp_id", table_name="outcomes")
     op.drop_table("outcomes")
-    with op.batch_alter_table("objects") as batch:
-        batch.drop_column("mesh_faces")
-        batch.drop_column("mesh_vertices")
+    # Plain DROP COLUMN (SQLite 3.35+), not a batch rebuild: rebuilding `objects` on SQLite would
+    # cascade-delete every part and grasp through their foreign keys.
+    op.drop_column("objects", "mesh_faces")
+    op.drop_column("objects", "mesh_vertices")

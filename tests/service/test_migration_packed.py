@@ -181,3 +181,14 @@ def test_downgrade_to_0004_gives_back_the_grasp_columns(empty_url: str) -> None:
     contacts = [json.loads(r.contacts) if isinstance(r.contacts, str) else r.contacts for r in rows]
     assert contacts == [g["contacts"] for g in before]
     assert rows[0].pose is None and [r.gripper for r in rows] == ["franka"] * 3
+    # Further down to 0002 the stored parts and grasps stay (no table rebuild cascades them away).
+    command.downgrade(alembic_config(empty_url), "0002")
+    engine = sa.create_engine(empty_url)
+    try:
+        with engine.connect() as db:
+            kept = db.execute(sa.text("SELECT id FROM grasps ORDER BY id")).scalars().all()
+            tables = set(sa.inspect(engine).get_table_names())
+    finally:
+        engine.dispose()
+    assert kept == [g["id"] for g in before]
+    assert "outcomes" not in tables
