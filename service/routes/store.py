@@ -137,11 +137,7 @@ def get_objects(
     """Stored objects, oldest first: a JSON array, with the total and the next page in headers."""
     rows, total = usecases.page_objects(svc, limit=limit, after_id=after_id, offset=offset)
     response.headers["X-Total-Count"] = str(total)
-    if len(rows) == limit:
-        following = request.url.include_query_params(after_id=rows[-1].id, limit=limit).remove_query_params(
-            "offset"
-        )
-        response.headers["Link"] = f'<{following}>; rel="next"'
+    _link_next(request, response, rows, limit)
     return [views.object_view(r) for r in rows]
 
 
@@ -185,10 +181,17 @@ def get_parts(
     """Stored parts by id, optionally only those of objects of one category. A full page carries
     `Link: <...>; rel="next"`, the same query from after its last id (keyset paging, no count)."""
     rows = usecases.list_parts(svc, limit=limit, offset=offset, category=category, after_id=after_id)
-    if len(rows) == limit:
-        following = request.url.remove_query_params("offset").include_query_params(after_id=rows[-1].id)
-        response.headers["Link"] = f'<{following}>; rel="next"'
+    _link_next(request, response, rows, limit)
     return [views.part_view(r) for r in rows]
+
+
+def _link_next(request: Request, response: Response, rows: list, limit: int) -> None:
+    """Keyset paging: a full page gets `Link: <...>; rel="next"`, the same query after its last id."""
+    if len(rows) == limit:
+        following = request.url.include_query_params(after_id=rows[-1].id, limit=limit).remove_query_params(
+            "offset"
+        )
+        response.headers["Link"] = f'<{following}>; rel="next"'
 
 
 @router.get(
