@@ -6,6 +6,12 @@ object excluded: none of them is in the catalog), and hashes at full precision e
 labels, match scores, contacts, poses, robust qualities, predicted successes, fidelities and counts.
 
     .venv/bin/python bench/fingerprint.py            # one line per transfer, then the overall hash
+    .venv/bin/python bench/fingerprint.py --save before.npz      # also keep every hashed array
+    .venv/bin/python bench/fingerprint.py --compare before.npz   # and say how far each one moved
+
+--compare is for a change that is exact in its arithmetic but not in its rounding (a compiled loop
+in place of numpy calls): it prints, per transfer, whether the discrete outputs (labels, matched part
+ids, source grasp ids, origins, counts) are equal and the largest difference of each float array.
 """
 
 from __future__ import annotations
@@ -20,24 +26,54 @@ from _common import parser, skip
 MESHES = ("wt_nut_screwdriver.ply", "objsim_mug.ply", "objsim_waterbottle.ply")
 
 
-def _digest(outcome) -> str:  # outcome: service.transfer.TransferOutcome
-    h = hashlib.sha256()
-    h.update(np.ascontiguousarray(outcome.segmentation.face_labels).tobytes())
-    for matches in outcome.matches:
-        for match in matches:
-            h.update(repr((match.part_id, match.distance, match.size_ratio)).encode())
-    for array in (
-        outcome.grasps.contacts, outcome.pose, outcome.robust_quality, outcome.predicted_success,
-        outcome.turn_deg, outcome.shift_m, outcome.source_grasp_id, outcome.origin,
-    ):  # fmt: skip
-        h.update(np.ascontiguousarray(array).tobytes())
+DISCRETE = ("labels", "matched_parts", "source_grasp_id", "origin", "counts")
+
+
+def _arrays(outcome) -> dict[str, np.ndarray]:  # outcome: service.transfer.TransferOutcome
+    """Every hashed output of one transfer, by name."""
+    matches = [m for ms in outcome.matches for m in ms]
     counts = (outcome.attempted, outcome.valid, outcome.faithful, outcome.collision_rejected)
-    h.update(repr((*counts, outcome.jaw_rejected)).encode())
+    return {
+        "labels": np.asarray(outcome.segmentation.face_labels),
+        "matched_parts": np.array([m.part_id for m in matches]),
+        "match_scores": np.array([(m.distance, m.size_ratio) for m in matches], dtype=float),
+        "contacts": outcome.grasps.contacts, "quality": outcome.grasps.quality, "pose": outcome.pose,
+        "robust_quality": outcome.robust_quality,
+        "predicted_success": outcome.predicted_success, "turn_deg": outcome.turn_deg,
+        "shift_m": outcome.shift_m, "source_grasp_id": outcome.source_grasp_id, "origin": outcome.origin,
+        "counts": np.array([*counts, outcome.jaw_rejected]),
+    }  # fmt: skip
+
+
+def _digest(arrays: dict[str, np.ndarray]) -> str:
+    h = hashlib.sha256()
+    for name, array in arrays.items():
+        h.update(name.encode())
+        h.update(np.ascontiguousarray(array).tobytes())
     return h.hexdigest()[:16]
 
 
+def _moved(now: dict[str, np.ndarray], before: np.lib.npyio.NpzFile, key: str) -> str:
+    """One line: discrete outputs equal or not, and the largest change of each float output."""
+    notes = []
+    for name, array in now.items():
+        old = before[f"{key}/{name}"]
+        if array.shape != old.shape:
+            notes.append(f"{name} shape {old.shape} -> {array.shape}")
+        elif name in DISCRETE:
+            if not np.array_equal(array, old):
+                notes.append(f"{name} DIFFER")
+        elif array.size:
+            notes.append(f"{name} {np.nanmax(np.abs(array.astype(float) - old.astype(float))):.1e}")
+    discrete_equal = not any("DIFFER" in n or "shape" in n for n in notes)
+    return f"discrete {'equal' if discrete_equal else 'DIFFER'}; max change " + ", ".join(notes)
+
+
 def main() -> int:
-    args = parser(__doc__).parse_args()
+    p = parser(__doc__)
+    p.add_argument("--save", default=None, help="write every hashed array to this .npz")
+    p.add_argument("--compare", default=None, help="an .npz of --save to compare against")
+    args = p.parse_args()
     paths = [args.meshes / name for name in MESHES]
     if not all(p.exists() for p in paths):
         skip("the fingerprint meshes", args.meshes)
@@ -49,6 +85,8 @@ def main() -> int:
     from service.usecases import Service, load_demo, read_mesh
 
     overall = hashlib.sha256()
+    saved: dict[str, np.ndarray] = {}
+    before = np.load(args.compare) if args.compare else None
     with tempfile.TemporaryDirectory() as folder:
         url = f"sqlite:///{folder}/fingerprint.db"
         upgrade(url)
@@ -57,10 +95,16 @@ def main() -> int:
         for path in paths:
             mesh = read_mesh(service, path.read_bytes(), "ply").mesh
             for method in ("gtp", "paper"):
-                digest = _digest(transfer_mesh(service, mesh, method=method))
+                arrays = _arrays(transfer_mesh(service, mesh, method=method))
+                digest = _digest(arrays)
                 overall.update(digest.encode())
-                print(f"{path.stem:>22} {method:>5}: {digest}")
+                key = f"{path.stem}/{method}"
+                saved.update({f"{key}/{name}": array for name, array in arrays.items()})
+                moved = "" if before is None else " | " + _moved(arrays, before, key)
+                print(f"{path.stem:>22} {method:>5}: {digest}{moved}")
         service.close()
+    if args.save:
+        np.savez(args.save, **saved)
     print(f"fingerprint {overall.hexdigest()[:16]}")
     return 0
 

@@ -9,7 +9,7 @@ import numpy as np
 from scipy.optimize import least_squares, minimize
 from threadpoolctl import ThreadpoolController
 
-from gtp import tol
+from gtp import fitting_lm, tol
 from gtp.superquadric import Superquadric
 
 # Parameter vector layout, in the solver's normalised units:
@@ -18,6 +18,8 @@ _N_PARAMS = 11
 _TINY = tol.TINY
 # Threaded BLAS costs 4x on these small (n, 11) problems: fits run single-threaded.
 _BLAS = ThreadpoolController()
+# Most Levenberg-Marquardt steps a fit takes before it is reported as not converged.
+LM_MAX_ITER = 60
 
 
 @dataclass(frozen=True)
@@ -78,8 +80,9 @@ class _Objective:
     mask   : optional (b, n) bool, False on padding: padding gets zero residuals and Jacobian rows,
              so it adds nothing to any sum
     Arrays are laid out coordinate-major, (k, 3, n) points and (k, 11, n) Jacobian rows, so every
-    per-coordinate operation runs over contiguous memory. A fit of a few hundred points costs numpy
-    call overhead, not arithmetic; sharing each call among the problems of a batch is the speed-up.
+    per-coordinate operation runs over contiguous memory. This is the reference form of the objective:
+    scipy's solvers call it, and the compiled LM (gtp.fitting_lm) computes the same residuals and
+    Jacobian in loops over the points (tests/gtp/test_fitting.py compares the two).
     """
 
     def __init__(self, points: np.ndarray, base: np.ndarray, mask: np.ndarray | None = None):
@@ -208,18 +211,21 @@ _Solved = tuple[np.ndarray, float, bool, np.ndarray]
 
 
 def _solve_lm(problems: list[tuple[np.ndarray, np.ndarray]]) -> list[_Solved]:
-    """Each (n_i, 3) unit point set in its (3, 3) initial frame, solved by one batched LM run."""
+    """Each (n_i, 3) unit point set in its (3, 3) initial frame, solved by the compiled LM (fitting_lm).
+
+    Levenberg-Marquardt with Marquardt's diagonal scaling and bounds (projected, active set), at most
+    LM_MAX_ITER steps. On these 11-parameter problems it reaches the optimum of scipy's trust-region
+    reflective solver in the same number of steps at a fraction of the cost (bench/bench_fitting.py).
+    """
     longest = max(len(unit) for unit, _ in problems)
-    points = np.empty((len(problems), longest, 3))
-    mask = np.zeros((len(problems), longest), dtype=bool)
+    points = np.zeros((len(problems), longest, 3))
     for i, (unit, _) in enumerate(problems):
-        # Padding repeats the first point (any finite point will do: its residual is masked out).
-        points[i, : len(unit)], points[i, len(unit) :] = unit, unit[0]
-        mask[i, : len(unit)] = True
+        points[i, : len(unit)] = unit
+    counts = np.array([len(unit) for unit, _ in problems], dtype=np.int64)
+    bases = np.array([base for _, base in problems])
     x0, lower, upper = (np.array(v) for v in zip(*(_start(u, b) for u, b in problems), strict=True))
-    objective = _Objective(points, np.array([base for _, base in problems]), mask)
-    x, cost, ok = _projected_levenberg_marquardt(objective, x0, lower, upper)
-    rotations = objective.rotation(x)
+    x, cost, ok = fitting_lm.solve_batch(points, counts, bases, x0, lower, upper, LM_MAX_ITER)
+    rotations = _Objective(points[:, :1], bases).rotation(x)
     return [(x[i], float(cost[i]), bool(ok[i]), rotations[i]) for i in range(len(problems))]
 
 
@@ -262,102 +268,6 @@ def _solve_scipy(unit: np.ndarray, base: np.ndarray, solver: str) -> _Solved:
     return x, float(r @ r), ok, objective.rotation(x[None])[0]
 
 
-def _damped_steps(
-    hess: np.ndarray, grad: np.ndarray, scale: np.ndarray, free: np.ndarray, damping: np.ndarray
-) -> np.ndarray:
-    """(k, 11) Marquardt steps; zero on blocked parameters, NaN where the damped system is singular.
-
-    hess : (k, 11, 11); grad, scale : (k, 11); free : (k, 11) bool; damping : (k,)
-    """
-    eye = np.eye(_N_PARAMS)
-    system = hess + damping[:, None, None] * (scale[:, :, None] * eye)
-    # Blocked parameters get an identity row and column and a zero right-hand side: a zero step,
-    # and the free parameters solve the same system as the one restricted to them.
-    system = np.where(free[:, :, None] & free[:, None, :], system, eye)
-    rhs = np.where(free, -grad, 0.0)[:, :, None]
-    try:
-        return np.linalg.solve(system, rhs)[:, :, 0]
-    except np.linalg.LinAlgError:
-        steps = np.full(grad.shape, np.nan)
-        for i in range(len(grad)):
-            try:
-                steps[i] = np.linalg.solve(system[i], rhs[i])[:, 0]
-            except np.linalg.LinAlgError:
-                pass  # NaN: the candidate is rejected and the damping grows, as for any failed step
-        return steps
-
-
-def _linearised(
-    x: np.ndarray, r: np.ndarray, jac_t: np.ndarray, lower: np.ndarray, upper: np.ndarray, margin: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(k, 11) gradient, (k, 11, 11) Gauss-Newton Hessian, (k, 11) Marquardt scale, (k, 11) bool free.
-
-    x : (k, 11); r : (k, n); jac_t : (k, 11, n); lower, upper, margin : (k, 11)
-    """
-    grad = (jac_t @ r[:, :, None])[:, :, 0]
-    hess = jac_t @ _transposed(jac_t)
-    scale = np.maximum(np.diagonal(hess, axis1=1, axis2=2), tol.TINY)
-    # Parameters held at a bound by the gradient stay there this step (projected Newton).
-    blocked = ((x <= lower + margin) & (grad > 0)) | ((x >= upper - margin) & (grad < 0))
-    return grad, hess, scale, ~blocked
-
-
-def _projected_levenberg_marquardt(
-    objective: _Objective, x0: np.ndarray, lower: np.ndarray, upper: np.ndarray, max_iter: int = 60
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(b, 11) parameters, (b,) objective and (b,) bool converged of b problems solved side by side.
-
-    Levenberg-Marquardt with Marquardt's diagonal scaling and bounds (projected, active set); each
-    problem keeps its own damping, iteration count and stopping test, exactly as if run alone, and
-    the batch only shares the numpy calls: the state holds the running problems only. On these
-    11-parameter problems it reaches the optimum of scipy's trust-region reflective solver in the
-    same number of steps at a fraction of the per-step overhead (bench/bench_fitting.py).
-    x0, lower, upper : (b, 11) float
-    """
-    out_x, out_cost, out_ok = np.empty_like(x0), np.empty(len(x0)), np.ones(len(x0), dtype=bool)
-    rows = np.arange(len(x0))  # the running problems
-    span = upper - lower
-    margin = tol.BOUND_MARGIN * np.where(np.isfinite(span), span, 1.0)
-    x = np.clip(x0, lower, upper)
-    # The Jacobian comes with every evaluation: an accepted step needs it next, at no extra call.
-    r, jac_t = objective.evaluate(x, rows)
-    cost = np.einsum("bn,bn->b", r, r)
-    grad, hess, scale, free = _linearised(x, r, jac_t, lower, upper, margin)
-    damping, iterations = np.full(len(x0), tol.LM_DAMPING_START), np.ones(len(x0), dtype=np.int64)
-    while len(rows):
-        steps = _damped_steps(hess, grad, scale, free, damping)
-        candidate = np.clip(x + steps, lower, upper)
-        r_new, jac_t = objective.evaluate(candidate, rows)
-        cost_new = np.einsum("bn,bn->b", r_new, r_new)
-        better = cost_new < cost  # NaN (a singular step) is never better
-        moved = np.abs(candidate - x).max(axis=1)
-        decrease = cost - cost_new
-        x = np.where(better[:, None], candidate, x)
-        r = np.where(better[:, None], r_new, r)
-        cost = np.where(better, cost_new, cost)
-        damping = np.where(better, np.maximum(damping / 10.0, tol.LM_DAMPING_MIN), damping * 10.0)
-        converged = better & (
-            (decrease <= tol.LM_COST_DECREASE * np.maximum(cost, tol.TINY_COST)) | (moved <= tol.LM_STEP)
-        )
-        stuck = ~better & (damping >= 1e7)  # no step improves: converged where it is
-        spent = better & ~converged & (iterations >= max_iter)
-        finished = converged | stuck | spent
-        again = better & ~finished  # these start a new iteration at their new x
-        if again.any():
-            iterations[again] += 1
-            lin = _linearised(x[again], r[again], jac_t[again], lower[again], upper[again], margin[again])
-            grad[again], hess[again], scale[again], free[again] = lin
-        if finished.any():
-            done = rows[finished]
-            out_x[done], out_cost[done], out_ok[done] = x[finished], cost[finished], ~spent[finished]
-            keep = ~finished
-            rows, x, r, cost, damping, iterations = (a[keep] for a in (rows, x, r, cost, damping, iterations))
-            grad, hess, scale, free, lower, upper, margin = (
-                a[keep] for a in (grad, hess, scale, free, lower, upper, margin)
-            )
-    return out_x, out_cost, out_ok
-
-
 def radial_errors(sq: Superquadric, points: np.ndarray) -> np.ndarray:
     """(n,) float approximate distance of each point to the surface along the ray from the centre."""
     local = sq.to_part(points)
@@ -390,8 +300,7 @@ def fit_superquadrics(point_sets: Sequence[np.ndarray], *, retry_poor: bool = Tr
     """FitResult of each (n_i, 3) point set: fit_superquadric of each, the "lm" solver run as one batch.
 
     Each set is solved as if alone (its own damping, steps and stopping test), so the results are
-    those of fitting the sets one by one, to rounding; the batch shares numpy's per-call overhead,
-    which is most of the cost of a fit of a few hundred points.
+    those of fitting the sets one by one; the batch shares the frame rounds of _fit.
     """
     if not len(point_sets):
         return []

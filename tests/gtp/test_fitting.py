@@ -4,7 +4,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from gtp import tol
+from gtp import fitting_lm, tol
 from gtp.fitting import _Objective, fit_superquadric, fit_superquadrics
 from gtp.superquadric import Superquadric
 
@@ -128,6 +128,26 @@ def test_analytic_jacobian_matches_central_differences(seed, e1, e2):
     assert np.all(np.abs(analytic - numeric) <= 1e-5 * np.abs(numeric) + 1e-7 * column), (
         np.abs(analytic - numeric).max(axis=0) / column
     )
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(min_value=0, max_value=2**31 - 1), exponents, exponents)
+def test_the_compiled_objective_is_the_reference_objective(seed, e1, e2):
+    """The compiled LM (gtp.fitting_lm) fits by the residuals and Jacobian of the numpy _Objective, to
+    rounding: both within 1e-10 of the reference's largest entry, at points near and far from the solid."""
+    rng = np.random.default_rng(seed)
+    base = Rotation.random(random_state=seed).as_matrix()
+    x = np.concatenate(
+        ([e1, e2], rng.uniform(0.1, 1.2, 3), rng.uniform(-np.pi, np.pi, 3), rng.uniform(-0.3, 0.3, 3))
+    )
+    points = rng.uniform(-1.2, 1.2, (60, 3))
+    reference = _Objective(points[None], base[None])
+    r_ref, jac_ref = reference.residuals(x), reference.jacobian(x).T
+    r, jac = np.empty(len(points)), np.empty((11, len(points)))
+    cost = fitting_lm._evaluate(x, points, len(points), base, r, jac, True)
+    assert np.abs(r - r_ref).max() <= 1e-10 * np.abs(r_ref).max()
+    assert np.abs(jac - jac_ref).max() <= 1e-10 * np.abs(jac_ref).max()
+    assert cost == pytest.approx(float(r_ref @ r_ref), rel=1e-10)
 
 
 @pytest.mark.xfail(
