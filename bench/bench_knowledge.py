@@ -53,6 +53,7 @@ from gtp.rays import RayCaster
 from gtp.robot_grasps import plan_robot_grasps
 from gtp.robust import RobustModel
 from gtp.simulation import ShakeTest, simulate_grasps
+from service.transfer import MIN_GRASPS_PER_PART
 
 MU = 0.5
 GRIPPER = ROBOTIQ_2F85
@@ -301,10 +302,13 @@ class Fresh:
         return np.array([self.cache[k] for k in keys], dtype=bool).reshape(len(poses), self.trials)
 
 
-def top_sets(service, query: Query, top: int, seed: int):  # -> dict of name -> found grasps
+def top_sets(service, query: Query, top: int, seed: int, per_part: int):  # -> dict of name -> found grasps
     from service.transfer import transfer_mesh
 
-    common = dict(max_grasps=top, gripper=GRIPPER.name, mu=MU, exclude_object_ids=query.exclude)
+    common = dict(
+        max_grasps=top, gripper=GRIPPER.name, mu=MU, exclude_object_ids=query.exclude,
+        min_grasps_per_part=per_part,
+    )  # fmt: skip
     by_predicted = transfer_mesh(service, query.mesh, rank_by="predicted_success", **common)
     by_quality = transfer_mesh(service, query.mesh, rank_by="quality", **common)
     planned = plan_robot_grasps(query.mesh, top, GRIPPER, MU, rng=np.random.default_rng(300 + seed))
@@ -335,14 +339,14 @@ def until_verified(query: Query, poses: np.ndarray, target: int, test: ShakeTest
     return passed, simulated, seconds
 
 
-def time_by_transfer(service, query: Query, target: int, test: ShakeTest, seed: int):
+def time_by_transfer(service, query: Query, target: int, test: ShakeTest, seed: int, per_part: int):
     """(seconds, sim seconds, passed, simulated) to `target` verified grasps by transfer, predicted order."""
     from service.transfer import transfer_mesh
 
     start = time.perf_counter()
     outcome = transfer_mesh(
         service, query.mesh, max_grasps=100, gripper=GRIPPER.name, mu=MU,
-        exclude_object_ids=query.exclude, rank_by="predicted_success",
+        exclude_object_ids=query.exclude, rank_by="predicted_success", min_grasps_per_part=per_part,
     )  # fmt: skip
     rng = np.random.default_rng([2000, seed])
     passed, simulated, sim = until_verified(query, outcome.pose, target, test, rng)
@@ -379,6 +383,11 @@ def main() -> int:
     p.add_argument(
         "--siblings", type=int, default=0, choices=range(len(SIBLING_SCALES) + 1),
         help="also store this many stretched copies of each catalog object (SIBLING_SCALES)",
+    )  # fmt: skip
+    p.add_argument(
+        "--per-part", type=int, default=MIN_GRASPS_PER_PART,
+        help="transfer's min_grasps_per_part: each query part's best this many are kept in a top set "
+        f"(default {MIN_GRASPS_PER_PART}, the service's; 0 ranks the whole transfer by its score alone)",
     )  # fmt: skip
     p.add_argument("--no-timing", action="store_true", help="skip the time to verified grasps")
     p.add_argument(
@@ -419,22 +428,24 @@ def main() -> int:
                 if queries is None:
                     continue
                 print(f"\n== {which} queries ({'in-sample' if which == 'loo' else 'held out'})")
-                experiment(service, queries, test, args.top, args.fresh_trials)
+                experiment(service, queries, test, args.top, args.fresh_trials, args.per_part)
                 if not args.no_timing:
-                    verified(service, queries, test, args.top)
+                    verified(service, queries, test, args.top, args.per_part)
         finally:
             service.close()
     print(load_line("load at end"))
     return 0
 
 
-def experiment(service, queries: list[Query], test: ShakeTest, top: int, fresh_trials: int) -> None:
+def experiment(
+    service, queries: list[Query], test: ShakeTest, top: int, fresh_trials: int, per_part: int
+) -> None:
     names = ("predicted", "quality", "planned")
     rows, outcomes = [], {n: [] for n in names}
     best_other, top_other, seconds, runs, seen = [], [], 0.0, 0, {}
     base = object_rates(service)
     for i, query in enumerate(queries):
-        sets, fresh = top_sets(service, query, top, i), Fresh(query, test, fresh_trials)
+        sets, fresh = top_sets(service, query, top, i, per_part), Fresh(query, test, fresh_trials)
         for name in names:
             outcome = fresh(sets[name].pose)
             outcomes[name].append(outcome)
@@ -570,10 +581,10 @@ def own_ceiling(service, ids: dict[str, int], test: ShakeTest, top: int, fresh_t
         print(f"own {label:12s} {rate:.3f} +- {se_grasp:.3f} by grasp ({count} grasps, {trials} trials)")
 
 
-def verified(service, queries: list[Query], test: ShakeTest, target: int) -> None:
+def verified(service, queries: list[Query], test: ShakeTest, target: int, per_part: int) -> None:
     rows, totals = [], []
     for i, query in enumerate(queries):
-        t_tr, s_tr, p_tr, n_tr = time_by_transfer(service, query, target, test, i)
+        t_tr, s_tr, p_tr, n_tr = time_by_transfer(service, query, target, test, i, per_part)
         t_pl, s_pl, p_pl, n_pl = time_by_planning(query, target, test, i)
         rows.append(
             [query.name, f"{t_tr:.1f}", f"{s_tr:.1f}", f"{p_tr}/{n_tr}", f"{t_pl:.1f}", f"{s_pl:.1f}",
