@@ -10,6 +10,7 @@ XOR-and-popcount scan.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from gtp import tol
 from gtp.superquadric import Superquadric, inside_outside_local
@@ -60,51 +61,43 @@ def part_distance(a: Superquadric, b: Superquadric) -> float:
     return float(bits_distance(occupancy_bits(a), occupancy_bits(b)))
 
 
-# Rows scanned per block: the block's temporaries (SCAN_BLOCK x N_BYTES) stay in cache, where one
-# XOR over the whole table would allocate (and stream through) two table-sized arrays.
-SCAN_BLOCK = 4096
-# From PREFILTER_MIN stored parts on, ranking first counts the differing bits of the first
-# PREFIX_BYTES bytes only (a lower bound of the full count), and counts all bits only for the rows
-# that lower bound cannot rule out: a quarter of the memory traffic, the same answer.
-PREFILTER_MIN = 65_536
-PREFIX_BYTES = 128
-PREFILTER_PROBE = 256
+_M1 = np.uint64(0x5555555555555555)
+_M2 = np.uint64(0x3333333333333333)
+_M4 = np.uint64(0x0F0F0F0F0F0F0F0F)
+_H01 = np.uint64(0x0101010101010101)
+
+
+@njit(cache=True, nogil=True)
+def _popcount(x: np.uint64) -> np.uint64:
+    """Set bits of a 64-bit word (the SWAR sum, which LLVM compiles to one popcnt where the CPU has it)."""
+    x = x - ((x >> np.uint64(1)) & _M1)
+    x = (x & _M2) + ((x >> np.uint64(2)) & _M2)
+    x = (x + (x >> np.uint64(4))) & _M4
+    return (x * _H01) >> np.uint64(56)
+
+
+@njit(cache=True, nogil=True)
+def _hamming_words(query: np.ndarray, table: np.ndarray) -> np.ndarray:
+    """(N,) int64 differing bits of a (W,) uint64 query against each row of an (N, W) uint64 table."""
+    n, words = table.shape
+    counts = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        acc = np.uint64(0)
+        for j in range(words):
+            acc += _popcount(table[i, j] ^ query[j])
+        counts[i] = acc
+    return counts
 
 
 def hamming_counts(query: np.ndarray, stored: np.ndarray) -> np.ndarray:
     """(N,) int64 differing bits between a (B,) uint8 query and each row of (N, B) uint8 stored.
 
-    B % 64 == 0 (whole 8-byte words of popcounts); rows may be strided, as a prefix of a wider table.
+    B % 8 == 0 (whole 8-byte words). One compiled pass over the table, a word at a time: memory-bound
+    (about 40 ms over 10^6 parts of 512 bytes here), with no temporaries the size of the table.
     """
-    q = query.view(np.uint64)  # 64 bits at a time
-    table = stored.view(np.uint64)  # (N, B / 8)
-    counts = np.empty(len(table), dtype=np.int64)
-    block = np.empty((min(SCAN_BLOCK, len(table)), table.shape[1]), dtype=np.uint64)
-    ones = np.empty(block.shape, dtype=np.uint8)
-    for start in range(0, len(table), SCAN_BLOCK):
-        rows = table[start : start + SCAN_BLOCK]
-        out, bits = block[: len(rows)], ones[: len(rows)]
-        np.bitwise_xor(rows, q, out=out)
-        np.bitwise_count(out, out=bits)  # (b, B / 8) uint8, each <= 64
-        counts[start : start + len(rows)] = _row_sums(bits)
-    return counts
-
-
-_EVEN_BYTES = np.uint64(0x00FF00FF00FF00FF)
-_LANES = np.uint64(0x0001000100010001)
-
-
-def _row_sums(small: np.ndarray) -> np.ndarray:
-    """(b,) int64 row sums of (b, w) uint8 values <= 64, w % 8 == 0, w <= 1024, in 16-bit lanes.
-
-    numpy's axis reduction pays per row; this adds whole columns of 8-byte words instead.
-    """
-    words = small.view(np.uint64)  # (b, w / 8), 8 byte lanes each
-    lanes = (words & _EVEN_BYTES) + ((words >> np.uint64(8)) & _EVEN_BYTES)  # 4 lanes of 16 bits, <= 128
-    total = lanes[:, 0].copy()
-    for j in range(1, lanes.shape[1]):
-        total += lanes[:, j]
-    return ((total * _LANES) >> np.uint64(48)).astype(np.int64)  # the top lane holds the 4 lanes' sum
+    q = np.ascontiguousarray(query).view(np.uint64)
+    table = np.ascontiguousarray(stored).view(np.uint64)  # (N, B / 8)
+    return _hamming_words(q, table)
 
 
 def rank_parts(
@@ -129,40 +122,16 @@ def rank_parts(
     t = min(int(top_k), n - int(np.count_nonzero(excluded)))
     if t <= 0:
         return np.zeros(0, dtype=np.int64), np.zeros(0)
-    rows = _rows_in_reach(query, stored, t, excluded)
-    counts = hamming_counts(query, stored if rows is None else stored[rows])
-    rows = np.arange(n) if rows is None else rows
-    counts[excluded[rows]] = N_POINTS + 1  # beyond any real distance
-    if t < len(rows):
+    counts = hamming_counts(query, stored)
+    counts[excluded] = N_POINTS + 1  # beyond any real distance
+    if t < n:
         candidates = np.argpartition(counts, t - 1)[:t]
         # Include every row tied with the t-th count so tie-breaking by index is exact.
         candidates = np.flatnonzero(counts <= counts[candidates].max())
     else:
-        candidates = np.arange(len(rows))
-    chosen = candidates[np.lexsort((rows[candidates], counts[candidates]))[:t]]
-    return rows[chosen].astype(np.int64), counts[chosen] / N_POINTS
-
-
-def _rows_in_reach(query: np.ndarray, stored: np.ndarray, t: int, excluded: np.ndarray) -> np.ndarray | None:
-    """(r,) int rows that can be among the t nearest, from the bits' prefix; None: count every row.
-
-    The count over the prefix never exceeds the full count. The t-th smallest full count among the
-    PREFILTER_PROBE rows nearest by prefix bounds the true t-th from above, so a row whose prefix count
-    alone is above it cannot be among the t nearest, nor tie with the t-th.
-    """
-    n = len(stored)
-    if n < PREFILTER_MIN:
-        return None
-    partial = hamming_counts(query[:PREFIX_BYTES], stored[:, :PREFIX_BYTES])
-    partial[excluded] = N_POINTS + 1
-    m = min(n, max(PREFILTER_PROBE, 4 * t))
-    probe = np.argpartition(partial, m - 1)[:m]
-    probe = probe[~excluded[probe]]
-    if len(probe) < t:
-        return None
-    bound = np.partition(hamming_counts(query, stored[probe]), t - 1)[t - 1]
-    rows = np.flatnonzero(partial <= bound)
-    return None if len(rows) > n // 4 else rows
+        candidates = np.arange(n)
+    chosen = candidates[np.lexsort((candidates, counts[candidates]))[:t]]
+    return chosen.astype(np.int64), counts[chosen] / N_POINTS
 
 
 def primitive_kind(sq: Superquadric) -> str:

@@ -189,8 +189,8 @@ def test_a_stored_copy_of_the_query_ranks_first_by_combined_distance():
 
 @settings(max_examples=40, deadline=None)
 @given(seeds, st.integers(1, 40), st.floats(0.0, 0.6))
-def test_ranking_with_the_prefix_filter_is_the_full_scan(seed, top_k, share_left_out):
-    """Large tables are ranked through a prefix lower bound; the answer is the full scan's, ties too."""
+def test_ranking_is_numpys_bit_count_with_ties_broken_by_index(seed, top_k, share_left_out):
+    """The compiled bit count ranks as numpy's bitwise_count does, exact ties and left-out rows too."""
     import gtp.similarity as similarity
 
     rng = np.random.default_rng(seed)
@@ -204,10 +204,6 @@ def test_ranking_with_the_prefix_filter_is_the_full_scan(seed, top_k, share_left
     full = np.bitwise_count(stored ^ query).sum(axis=1).astype(np.int64)
     full[exclude] = similarity.N_POINTS + 1
     expected = np.lexsort((np.arange(2000), full))[: min(top_k, int((~exclude).sum()))]
-    threshold, similarity.PREFILTER_MIN = similarity.PREFILTER_MIN, 100
-    try:
-        order, distances = rank_parts(query, stored, top_k, exclude)
-    finally:
-        similarity.PREFILTER_MIN = threshold
+    order, distances = rank_parts(query, stored, top_k, exclude)
     assert order.tolist() == expected.tolist()
     assert np.array_equal(distances, full[expected] / similarity.N_POINTS)
