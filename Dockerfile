@@ -9,8 +9,8 @@ COPY service ./service
 COPY migrations ./migrations
 # Editable, as `make setup` does: the migrations and alembic.ini are read from /app.
 RUN pip install --no-cache-dir -e .
-# Compile the superquadric solver once into numba's cache beside the module (read-only at run time).
-RUN python -c "from gtp import fitting_lm; fitting_lm.warm_up()"
+# Compile the superquadric solver and the bit count once into numba's cache beside the modules.
+RUN python -c "from gtp import fitting_lm, similarity; fitting_lm.warm_up(); similarity.warm_up()"
 
 # A non-root user owns /data, where the default SQLite database lives; mount a volume there to keep it.
 RUN useradd --system --uid 10001 --home-dir /data --shell /usr/sbin/nologin gtp \

@@ -185,3 +185,8 @@ def proportions(sq: Superquadric) -> np.ndarray:
 def part_size(sq: Superquadric) -> float:
     """A part's size: the cube root of its superquadric's volume."""
     return float(sq.volume ** (1.0 / 3.0))
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's disk cache) the bit count now rather than in the first ranking."""
+    hamming_counts(np.zeros(N_BYTES, dtype=np.uint8), np.zeros((1, N_BYTES), dtype=np.uint8))
