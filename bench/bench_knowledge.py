@@ -302,14 +302,16 @@ class Fresh:
         return np.array([self.cache[k] for k in keys], dtype=bool).reshape(len(poses), self.trials)
 
 
-def top_sets(service, query: Query, top: int, seed: int, per_part: int):  # -> dict of name -> found grasps
+def top_sets(
+    service, query: Query, top: int, seed: int, per_part: int, prior: float | None
+):  # -> dict of name -> found grasps
     from service.transfer import transfer_mesh
 
     common = dict(
         max_grasps=top, gripper=GRIPPER.name, mu=MU, exclude_object_ids=query.exclude,
         min_grasps_per_part=per_part,
     )  # fmt: skip
-    by_predicted = transfer_mesh(service, query.mesh, rank_by="predicted_success", **common)
+    by_predicted = transfer_mesh(service, query.mesh, rank_by="predicted_success", prior=prior, **common)
     by_quality = transfer_mesh(service, query.mesh, rank_by="quality", **common)
     planned = plan_robot_grasps(query.mesh, top, GRIPPER, MU, rng=np.random.default_rng(300 + seed))
     return {"predicted": by_predicted, "quality": by_quality, "planned": planned.grasps}
@@ -389,6 +391,11 @@ def main() -> int:
         help="transfer's min_grasps_per_part: each query part's best this many are kept in a top set "
         f"(default {MIN_GRASPS_PER_PART}, the service's; 0 ranks the whole transfer by its score alone)",
     )  # fmt: skip
+    p.add_argument(
+        "--prior", choices=["robust", "pooled"], default="robust",
+        help="prior mean of predicted success: each grasp's robust quality on the query (the service's), "
+        "or the pooled success rate of the database's stored trials (empirical Bayes)",
+    )  # fmt: skip
     p.add_argument("--no-timing", action="store_true", help="skip the time to verified grasps")
     p.add_argument(
         "--own", action="store_true", help="also the no-transfer ceiling: each object's own stored grasps"
@@ -428,7 +435,7 @@ def main() -> int:
                 if queries is None:
                     continue
                 print(f"\n== {which} queries ({'in-sample' if which == 'loo' else 'held out'})")
-                experiment(service, queries, test, args.top, args.fresh_trials, args.per_part)
+                experiment(service, queries, test, args.top, args.fresh_trials, args.per_part, args.prior)
                 if not args.no_timing:
                     verified(service, queries, test, args.top, args.per_part)
         finally:
@@ -438,14 +445,19 @@ def main() -> int:
 
 
 def experiment(
-    service, queries: list[Query], test: ShakeTest, top: int, fresh_trials: int, per_part: int
-) -> None:
+    service, queries: list[Query], test: ShakeTest, top: int, fresh_trials: int, per_part: int,
+    prior: str = "robust",
+) -> None:  # fmt: skip
     names = ("predicted", "quality", "planned")
     rows, outcomes = [], {n: [] for n in names}
     best_other, top_other, seconds, runs, seen = [], [], 0.0, 0, {}
     base = object_rates(service)
+    prior_mean = pooled_stored_rate(service) if prior == "pooled" else None
+    if prior_mean is not None:
+        print(f"prior mean of predicted success: the stored trials' pooled success rate {prior_mean:.3f}")
     for i, query in enumerate(queries):
-        sets, fresh = top_sets(service, query, top, i, per_part), Fresh(query, test, fresh_trials)
+        sets = top_sets(service, query, top, i, per_part, prior_mean)
+        fresh = Fresh(query, test, fresh_trials)
         for name in names:
             outcome = fresh(sets[name].pose)
             outcomes[name].append(outcome)
@@ -502,6 +514,18 @@ def evidence_rows(found, fresh: np.ndarray, query: int, base: dict[int, float]) 
             base[int(found.source_part_id[i])], query,
         ]  # fmt: skip
     return rows
+
+
+def pooled_stored_rate(service) -> float:
+    """The success rate of every stored trial in the database (successes / trials)."""
+    from service.store import repositories
+
+    with service.db.read() as session:
+        ids = []
+        for row in repositories.list_objects(session, limit=1_000_000, offset=0):
+            ids += repositories.object_grasps(session, row.id).ids.tolist()
+        counts = np.array(list(repositories.outcome_counts(session, ids).values()))
+    return float(counts[:, 1].sum() / counts[:, 0].sum())
 
 
 def object_rates(service) -> dict[int, float]:

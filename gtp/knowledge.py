@@ -107,12 +107,16 @@ def predicted_success(
     source_trials: np.ndarray,
     source_successes: np.ndarray,
     weight: np.ndarray,
+    prior: float | None = None,
 ) -> np.ndarray:
     """(k,) float in (0, 1): success predicted for grasps on the query (module docstring).
 
     robust_quality_query : (k,) float robust quality of each grasp as posed on the query
     source_trials, source_successes : (k,) int outcomes of each grasp's source (0 for planned grasps)
     weight               : (k,) float fidelity weight (fidelity_weight)
+    prior                : the prior mean for every grasp in place of its robust quality (for example
+                           the stored grasps' pooled success rate), or None
     """
-    alpha, beta = success_posterior(source_trials, source_successes, robust_quality_query, weight)
+    m = robust_quality_query if prior is None else np.full(len(np.atleast_1d(weight)), float(prior))
+    alpha, beta = success_posterior(source_trials, source_successes, m, weight)
     return alpha / (alpha + beta)

@@ -241,6 +241,7 @@ def transfer_mesh(
     min_grasps_per_part: int = MIN_GRASPS_PER_PART,
     rank_by: str | None = None,
     task: str | None = None,
+    prior: float | None = None,
 ) -> TransferOutcome:
     """Grasps for the mesh from the stored parts most similar to each of its parts, posed for the gripper.
 
@@ -252,6 +253,7 @@ def transfer_mesh(
     gripper: Gripper, preset name or JSON text (default robotiq-2f85); gripper_width overrides its opening.
     rank_by: one of RANK_BY, or None for predicted_success once sources have outcomes, else quality.
     task: keep only grasps carrying this tag, and plan no top-up (module docstring).
+    prior: the prior mean of predicted_success for every grasp, or None for its robust quality.
     """
     if method not in METHODS:
         raise InvalidInput(f"method {method!r} is not known; use one of {', '.join(METHODS)}")
@@ -292,7 +294,7 @@ def transfer_mesh(
             hand, mu, seed,
         )  # fmt: skip
     clock.lap("plan")
-    found, rank_by = _choose(carried, planned, rank_by, task, max_grasps, min_grasps_per_part)
+    found, rank_by = _choose(carried, planned, rank_by, task, max_grasps, min_grasps_per_part, prior)
     valid = len(carried.grasps)
     faithful = int(np.sum(carried.origin == TRANSFERRED))
     return TransferOutcome(
@@ -309,23 +311,26 @@ def _choose(
     task: str | None,
     max_grasps: int,
     per_part: int,
+    prior: float | None = None,
 ) -> tuple[TransferredGrasps, str]:
     """The grasps to return, with their predicted success, and what ordered them: rank_by, or when None
     predicted_success if any carried grasp's source has outcomes, else quality. A task keeps only the
     grasps carrying its tag."""
     if rank_by is None:
         rank_by = "predicted_success" if bool(np.any(carried.source_trials > 0)) else "quality"
-    found = _with_prediction(TransferredGrasps.concatenate([carried, planned]))
+    found = _with_prediction(TransferredGrasps.concatenate([carried, planned]), prior)
     if task is not None:
         found = found.take(np.array([task in t for t in found.tags], dtype=bool))
     return _select(found, max_grasps, per_part, _score(found, rank_by)), rank_by
 
 
-def _with_prediction(found: TransferredGrasps) -> TransferredGrasps:
+def _with_prediction(found: TransferredGrasps, prior: float | None = None) -> TransferredGrasps:
     """The posed grasps with their predicted success (gtp.knowledge): 'adapted' and planned grasps get
     fidelity weight 0, so their prediction rests on their robust quality on the query alone."""
     weight = fidelity_weight(found.turn_deg, found.shift_m, found.origin == TRANSFERRED)
-    predicted = predicted_success(found.robust_quality, found.source_trials, found.source_successes, weight)
+    predicted = predicted_success(
+        found.robust_quality, found.source_trials, found.source_successes, weight, prior
+    )
     return replace(found, predicted_success=predicted)
 
 

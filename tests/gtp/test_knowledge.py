@@ -87,3 +87,17 @@ def test_prediction_lies_between_prior_and_observed_rate(rq, trials, share, weig
     rate = successes / trials if trials else prior
     assert 0.0 < p < 1.0
     assert min(prior, rate) - 1e-12 <= p <= max(prior, rate) + 1e-12
+
+
+def test_a_given_prior_replaces_robust_quality_so_evidence_outranks_its_absence() -> None:
+    # Robust quality sits near 1 for most grasps while about half of shake tests hold: with it as the
+    # prior, a grasp that carries no evidence outranks one whose faithful source held 18 of 20. With the
+    # stored trials' pooled rate as the prior the evidence wins, and the untried grasp gets the prior.
+    rq = np.array([0.99, 0.99])
+    trials, successes, weight = np.array([0, 20]), np.array([0, 18]), np.array([0.0, 0.6])
+    by_robust = predicted_success(rq, trials, successes, weight)
+    assert by_robust[0] > by_robust[1]
+    pooled = predicted_success(rq, trials, successes, weight, prior=0.58)
+    assert pooled[0] == pytest.approx(0.58)
+    assert pooled[1] == pytest.approx((PRIOR_STRENGTH * 0.58 + 0.6 * 18) / (PRIOR_STRENGTH + 0.6 * 20))
+    assert pooled[1] > pooled[0]
