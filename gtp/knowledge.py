@@ -38,7 +38,10 @@ its object's base rate (a diagnostic, not implemented) correlates no better. Wit
 every catalog object in the database (bench_knowledge --siblings 2, so each query's category is there) the
 source rate does carry something (Spearman +0.25 pooled) and the prediction moves ahead of quality (0.584
 against 0.557 over 21 queries), but mostly as which objects are easy (+0.07 within a query), and planning on
-the query still does better (0.620). What would carry knowledge across objects is an open question.
+the query still does better (0.620). Neither 20 stored trials per grasp instead of 5, nor ranking a
+whole transfer without the per-part reservation, nor the stored trials' pooled success rate as the prior
+mean (the `prior` argument) in place of robust quality made the ranking win (bench/README.md: level with
+planning at best). What would carry knowledge across objects is an open question.
 """
 
 from __future__ import annotations
