@@ -72,45 +72,34 @@ def _transposed(m: np.ndarray) -> np.ndarray:
     return np.swapaxes(m, -1, -2)
 
 
+def _world_rotations(base: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """(b, 3, 3) world_from_part rotations of (b, 11) parameters in (b, 3, 3) initial frames base."""
+    rotations, _ = _axis_rotations(x[:, 5:8], derivatives=False)
+    return base @ rotations[:, 0] @ rotations[:, 1] @ rotations[:, 2]
+
+
 class _Objective:
     """Residuals r_i = (a1 a2 a3)^(1/4) (F_i^e1 - 1) and their Jacobian, for b problems at once.
 
-    points : (b, n, 3) float normalised points, each problem padded to the longest one
+    points : (b, n, 3) float normalised points
     base   : (b, 3, 3) float initial world_from_part rotations
-    mask   : optional (b, n) bool, False on padding: padding gets zero residuals and Jacobian rows,
-             so it adds nothing to any sum
     Arrays are laid out coordinate-major, (k, 3, n) points and (k, 11, n) Jacobian rows, so every
     per-coordinate operation runs over contiguous memory. This is the reference form of the objective:
     scipy's solvers call it, and the compiled LM (gtp.fitting_lm) computes the same residuals and
     Jacobian in loops over the points (tests/gtp/test_fitting.py compares the two).
     """
 
-    def __init__(self, points: np.ndarray, base: np.ndarray, mask: np.ndarray | None = None):
+    def __init__(self, points: np.ndarray, base: np.ndarray):
         self.points_t = np.ascontiguousarray(_transposed(points))  # (b, 3, n)
         self.base = base
-        self.weights = None if mask is None or mask.all() else mask.astype(np.float64)
 
     def rotation(self, x: np.ndarray) -> np.ndarray:
         """(b, 3, 3) world_from_part rotations of (b, 11) parameters."""
-        rotations, _ = _axis_rotations(x[:, 5:8], derivatives=False)
-        return self.base @ rotations[:, 0] @ rotations[:, 1] @ rotations[:, 2]
+        return _world_rotations(self.base, x)
 
-    def evaluate(self, x: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(k, n) residuals and (k, 11, n) transposed Jacobian of problems rows at (k, 11) x."""
-        r, jac_t = self._evaluate(x, rows, jacobian=True)
-        assert jac_t is not None
-        return r, jac_t
-
-    def _evaluate(
-        self, x: np.ndarray, rows: np.ndarray, jacobian: bool
-    ) -> tuple[np.ndarray, np.ndarray | None]:
-        """(k, n) residuals and (k, 11, n) transposed Jacobian (None if not asked) of problems rows at x.
-
-        x : (k, 11) float parameters; rows : (k,) int problem indices
-        """
-        whole = len(rows) == len(self.base)  # rows are sorted: all of them means no gather
-        base = self.base if whole else self.base[rows]
-        points_t = self.points_t if whole else self.points_t[rows]
+    def _evaluate(self, x: np.ndarray, jacobian: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        """(b, n) residuals and (b, 11, n) transposed Jacobian (None if not asked) at (b, 11) x."""
+        base, points_t = self.base, self.points_t
         e1, e2, scales = x[:, 0:1], x[:, 1:2], x[:, 2:5]  # (k, 1) broadcast over the points
         rotations, drot = _axis_rotations(x[:, 5:8], jacobian)
         rx, ry, rz = rotations[:, 0], rotations[:, 1], rotations[:, 2]
@@ -131,9 +120,6 @@ class _Objective:
         s = np.prod(scales, axis=1, keepdims=True) ** 0.25  # (k, 1)
         gm1 = g - 1.0
         r = s * gm1
-        weights = None if self.weights is None else self.weights if whole else self.weights[rows]
-        if weights is not None:
-            r *= weights
         if not jacobian:
             return r, None
 
@@ -146,7 +132,7 @@ class _Objective:
         da_de2 = -(2.0 / e2**2) * (u * lx + v * ly)
         df_de2 = big_b * (log_a / e1 + (e2 / e1) * da_de2 / big_a)
         df_de1 = -(e2 / e1**2) * log_a * big_b - (2.0 / e1**2) * lz * w
-        jt = np.empty((len(rows), _N_PARAMS, q.shape[2]))
+        jt = np.empty((len(x), _N_PARAMS, q.shape[2]))
         jt[:, 0] = s * g * (log_f + e1 * df_de1 / f)
         jt[:, 1] = sdg * df_de2
         jt[:, 2:5] = (
@@ -155,23 +141,23 @@ class _Objective:
         # (k, 3, n) s * dG/dq, sign(q) / |q| standing in for d|q|/dq / |q|
         sdq = sdg[:, None] * factors * np.copysign(1.0 / absq, q)
         assert drot is not None
-        dms = np.empty((len(rows), 3, 3, 3))  # d(rx ry rz)/d(alpha, beta, gamma)
+        dms = np.empty((len(x), 3, 3, 3))  # d(rx ry rz)/d(alpha, beta, gamma)
         dms[:, 0], dms[:, 1], dms[:, 2] = drot[:, 0] @ ry @ rz, rx @ drot[:, 1] @ rz, rxy @ drot[:, 2]
         # (k, 3, 3, n) dm^T p0 of each angle, as one (9, 3) @ (3, n) product per problem
         moved = (_transposed(dms).reshape(-1, 9, 3) @ p0).reshape(-1, 3, 3, q.shape[2])
         jt[:, 5:8] = (sdq[:, None] * moved).sum(axis=2)
         jt[:, 8:11] = -((base @ m) @ sdq)
-        if weights is not None:
-            jt *= weights[:, None, :]
         return r, jt
 
     def residuals(self, x: np.ndarray) -> np.ndarray:
         """(n,) residuals of a single problem at (11,) x (for scipy's solvers)."""
-        return self._evaluate(x[None], np.zeros(1, dtype=np.int64), jacobian=False)[0][0]
+        return self._evaluate(x[None], jacobian=False)[0][0]
 
     def jacobian(self, x: np.ndarray) -> np.ndarray:
         """(n, 11) Jacobian of a single problem at (11,) x (for scipy's solvers)."""
-        return self.evaluate(x[None], np.zeros(1, dtype=np.int64))[1][0].T
+        jac_t = self._evaluate(x[None], jacobian=True)[1]
+        assert jac_t is not None
+        return jac_t[0].T
 
 
 def _principal_frames(centred: np.ndarray) -> tuple[list[np.ndarray], bool]:
@@ -225,7 +211,7 @@ def _solve_lm(problems: list[tuple[np.ndarray, np.ndarray]]) -> list[_Solved]:
     bases = np.array([base for _, base in problems])
     x0, lower, upper = (np.array(v) for v in zip(*(_start(u, b) for u, b in problems), strict=True))
     x, cost, ok = fitting_lm.solve_batch(points, counts, bases, x0, lower, upper, LM_MAX_ITER)
-    rotations = _Objective(points[:, :1], bases).rotation(x)
+    rotations = _world_rotations(bases, x)
     return [(x[i], float(cost[i]), bool(ok[i]), rotations[i]) for i in range(len(problems))]
 
 
