@@ -120,6 +120,6 @@ def predicted_success(
     prior                : the prior mean for every grasp in place of its robust quality (for example
                            the stored grasps' pooled success rate), or None
     """
-    m = robust_quality_query if prior is None else np.full(len(np.atleast_1d(weight)), float(prior))
+    m = robust_quality_query if prior is None else prior  # a scalar prior broadcasts over the grasps
     alpha, beta = success_posterior(source_trials, source_successes, m, weight)
     return alpha / (alpha + beta)
