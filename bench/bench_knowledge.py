@@ -451,8 +451,9 @@ def experiment(
     names = ("predicted", "quality", "planned")
     rows, outcomes = [], {n: [] for n in names}
     best_other, top_other, seconds, runs, seen = [], [], 0.0, 0, {}
-    base = object_rates(service)
-    prior_mean = pooled_stored_rate(service) if prior == "pooled" else None
+    per_object = stored_counts(service)
+    base = object_rates(per_object)
+    prior_mean = pooled_rate(per_object) if prior == "pooled" else None
     if prior_mean is not None:
         print(f"prior mean of predicted success: the stored trials' pooled success rate {prior_mean:.3f}")
     for i, query in enumerate(queries):
@@ -516,30 +517,32 @@ def evidence_rows(found, fresh: np.ndarray, query: int, base: dict[int, float]) 
     return rows
 
 
-def pooled_stored_rate(service) -> float:
-    """The success rate of every stored trial in the database (successes / trials)."""
+def stored_counts(service) -> list[tuple[set[int], int, int]]:
+    """Per stored object: its part ids, and the trials and successes stored for all its grasps."""
     from service.store import repositories
 
-    with service.db.read() as session:
-        ids = []
-        for row in repositories.list_objects(session, limit=1_000_000, offset=0):
-            ids += repositories.object_grasps(session, row.id).ids.tolist()
-        counts = np.array(list(repositories.outcome_counts(session, ids).values()))
-    return float(counts[:, 1].sum() / counts[:, 0].sum())
-
-
-def object_rates(service) -> dict[int, float]:
-    """{stored part id: the stored success rate of all its object's grasps}."""
-    from service.store import repositories
-
-    rates = {}
+    out = []
     with service.db.read() as session:
         for row in repositories.list_objects(session, limit=1_000_000, offset=0):
             grasps = repositories.object_grasps(session, row.id)
-            counts = np.array(list(repositories.outcome_counts(session, grasps.ids.tolist()).values()))
-            rate = counts[:, 1].sum() / counts[:, 0].sum() if len(counts) else np.nan
-            rates.update({int(part): float(rate) for part in set(grasps.part_ids.tolist())})
-    return rates
+            counts = list(repositories.outcome_counts(session, grasps.ids.tolist()).values())
+            trials, successes = (sum(c[i] for c in counts) for i in (0, 1))
+            out.append(({int(p) for p in grasps.part_ids.tolist()}, trials, successes))
+    return out
+
+
+def object_rates(per_object: list[tuple[set[int], int, int]]) -> dict[int, float]:
+    """{stored part id: the stored success rate of all its object's grasps} of stored_counts."""
+    return {
+        part: successes / trials if trials else float("nan")
+        for parts, trials, successes in per_object
+        for part in parts
+    }
+
+
+def pooled_rate(per_object: list[tuple[set[int], int, int]]) -> float:
+    """The success rate of every stored trial in the database (successes / trials) of stored_counts."""
+    return sum(s for _, _, s in per_object) / sum(t for _, t, _ in per_object)
 
 
 def report_evidence(rows: np.ndarray) -> None:
