@@ -1,8 +1,8 @@
 """Reliability figures: write-lock time per grasp, memory per hostile request, 12 concurrent heavy transfers.
 
 Sections (all by default, or pick with --only):
-  lock     time the write transaction of one object with 2,048 grasps: bulk insert (what POST /parts does)
-           beside the one-ORM-object-per-grasp insert it replaced; SQLite, and GTP_DATABASE_URL if set
+  lock     time the write transaction of one object with 2,048 grasps as POST /parts stores it (one packed
+           block of grasps per part); SQLite, and GTP_DATABASE_URL if set
   hostile  every case of tests/service/hostile_inputs.py against a real `gtp serve`: status, and the
            server's peak RSS growth over its resting RSS during each request
   load     12 concurrent POST /transfer of a ~160k-face capsule against a real `gtp serve` holding the
@@ -91,29 +91,6 @@ def _new_parts(n_parts: int, per_part: int):  # -> list[repositories.NewPart]
     ]
 
 
-def _insert_one_orm_object_per_grasp(session, parts, sha256: str) -> None:
-    """The insert POST /parts used before: one GraspRow per grasp through the ORM unit of work."""
-    import numpy as np
-
-    from service.store.models import GraspRow, ObjectRow, PartRow
-    from service.store.packing import pack_frame, pack_grasps, pack_points
-
-    row = ObjectRow(name="b", category=None, sha256=sha256, format="ply", n_faces=100, watertight=True)
-    for part in parts:
-        sq, g = part.superquadric, part.grasps
-        part_row = PartRow(
-            index=part.index, e1=1.0, e2=1.0, a1=0.02, a2=0.02, a3=0.02,
-            frame=pack_frame(sq.rotation, sq.translation), n_faces=100,
-            n_grasps=len(g), occupancy=b"\0" * 512,
-            points=pack_points(np.zeros((0, 3))), shape_distribution=b"",
-        )  # fmt: skip
-        records = pack_grasps(g.contacts, g.normals, g.faces, g.quality)
-        part_row.grasps = [GraspRow(data=record.tobytes()) for record in records]
-        row.parts.append(part_row)
-    session.add(row)
-    session.flush()
-
-
 def bench_lock(url: str, n_parts: int = 8, per_part: int = 256, repeat: int = 3) -> list[str]:
     from service.store import Database, repositories
     from service.store.migrate import upgrade
@@ -122,20 +99,17 @@ def bench_lock(url: str, n_parts: int = 8, per_part: int = 256, repeat: int = 3)
     db = Database(url)
     parts = _new_parts(n_parts, per_part)
     n = n_parts * per_part
-    best = {"bulk (now)": float("inf"), "ORM object per grasp (before)": float("inf")}
+    best = {"one block per part (now)": float("inf")}
     try:
         for r in range(repeat):
             for label in best:
                 sha = f"bench-{label[:4]}-{r}-{time.time_ns()}"
                 start = time.perf_counter()
                 with db.write() as session:
-                    if label.startswith("bulk"):
-                        repositories.insert_object(
-                            session, name="b", category=None, sha256=sha, format="ply", n_faces=100,
-                            watertight=True, parts=parts,
-                        )  # fmt: skip
-                    else:
-                        _insert_one_orm_object_per_grasp(session, parts, sha)
+                    repositories.insert_object(
+                        session, name="b", category=None, sha256=sha, format="ply", n_faces=100,
+                        watertight=True, parts=parts,
+                    )  # fmt: skip
                 best[label] = min(best[label], time.perf_counter() - start)
     finally:
         db.dispose()

@@ -19,6 +19,8 @@ import sqlalchemy as sa
 from _common import header, parser, table
 
 TABLES = ("objects", "parts", "grasps")
+# Where the grasps are: one row per grasp before revision 0007, one row per block of a part's grasps since.
+GRASP_TABLES = {"grasps": "id", "grasp_blocks": "first_grasp_id"}
 
 
 def load_demo_catalog(url: str) -> None:
@@ -38,14 +40,21 @@ def load_demo_catalog(url: str) -> None:
 def replicate(engine: sa.Engine, n_parts: int) -> int:
     """Copy the stored objects (with parts and grasps) until at least n_parts parts; the count stored."""
     meta = sa.MetaData()
-    meta.reflect(engine, only=TABLES)
-    objects, parts, grasps = (meta.tables[t] for t in TABLES)
+    meta.reflect(engine)
+    grasp_table = grasp_table_of(meta)
+    objects, parts, grasps = meta.tables["objects"], meta.tables["parts"], meta.tables[grasp_table]
+    key = GRASP_TABLES[grasp_table]
     with engine.begin() as db:
         base_objects = [dict(r._mapping) for r in db.execute(sa.select(objects))]
         base_parts = [dict(r._mapping) for r in db.execute(sa.select(parts))]
         base_grasps = [dict(r._mapping) for r in db.execute(sa.select(grasps))]
     copies = max(0, -(-n_parts // max(len(base_parts), 1)) - 1)
-    top = {t.name: _max_id(engine, t) for t in (objects, parts, grasps)}
+    top = {"objects": _max_id(engine, objects), "parts": _max_id(engine, parts)}
+    with engine.connect() as db:
+        top["grasps"] = int(
+            db.scalar(sa.select(sa.func.max(grasps.c[key] + (grasps.c.n_grasps - 1 if key != "id" else 0))))
+            or 0
+        )
     for copy in range(1, copies + 1):
         shift = {name: copy * value for name, value in top.items()}
         new_objects = [
@@ -57,7 +66,7 @@ def replicate(engine: sa.Engine, n_parts: int) -> int:
             for p in base_parts
         ]
         new_grasps = [
-            {**g, "id": g["id"] + shift["grasps"], "part_id": g["part_id"] + shift["parts"]}
+            {**g, key: g[key] + shift["grasps"], "part_id": g["part_id"] + shift["parts"]}
             for g in base_grasps
         ]
         with engine.begin() as db:
@@ -68,26 +77,34 @@ def replicate(engine: sa.Engine, n_parts: int) -> int:
         return int(db.scalar(sa.select(sa.func.count()).select_from(parts)) or 0)
 
 
+def grasp_table_of(meta: sa.MetaData) -> str:
+    """The name of the table the reflected schema keeps grasps in."""
+    return next(name for name in GRASP_TABLES if name in meta.tables)
+
+
 def _max_id(engine: sa.Engine, t: sa.Table) -> int:
     with engine.connect() as db:
         return int(db.scalar(sa.select(sa.func.max(t.c.id))) or 0)
 
 
 def table_bytes(engine: sa.Engine) -> dict[str, int]:
-    """Bytes on disk of each table with its indexes (and TOAST on Postgres)."""
+    """Bytes on disk of the objects, parts and grasps tables with their indexes (and TOAST on Postgres)."""
+    meta = sa.MetaData()
+    meta.reflect(engine)
+    names = dict(zip(TABLES, ("objects", "parts", grasp_table_of(meta)), strict=True))
     with engine.connect() as db:
         if engine.dialect.name == "postgresql":
-            return {
-                t: int(db.scalar(sa.text("SELECT pg_total_relation_size(:t)"), {"t": t}) or 0) for t in TABLES
-            }
+            size = sa.text("SELECT pg_total_relation_size(:t)")
+            return {label: int(db.scalar(size, {"t": t}) or 0) for label, t in names.items()}
         rows = db.execute(
             sa.text("SELECT name, tbl_name FROM sqlite_master WHERE type IN ('table', 'index')")
         )
-        owner = {name: tbl for name, tbl in rows}
+        label_of = {t: label for label, t in names.items()}
+        owner = {name: label_of.get(tbl) for name, tbl in rows}
         sizes = dict.fromkeys(TABLES, 0)
         for name, size in db.execute(sa.text("SELECT name, SUM(pgsize) FROM dbstat GROUP BY name")):
             if owner.get(name) in sizes:
-                sizes[owner[name]] += int(size)
+                sizes[str(owner[name])] += int(size)
         return sizes
 
 

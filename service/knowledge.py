@@ -23,7 +23,7 @@ from service.errors import Conflict, InvalidInput, NotFound
 from service.grippers import gripper_label, resolve_gripper
 from service.poses import MAX_POSES
 from service.store import repositories
-from service.store.models import GraspRow
+from service.store.models import StoredGrasp
 from service.usecases import Service
 
 # Tags are stored lower-case and stripped: 'Handle ' and 'handle' are one tag.
@@ -61,7 +61,7 @@ def normalise_tags(tags: list[Any]) -> list[str]:
 class GraspKnowledge:
     """A stored grasp with its outcomes, success estimate (gtp.knowledge) and tags."""
 
-    row: GraspRow
+    row: StoredGrasp
     object_id: int
     trials: int
     successes: int
@@ -76,7 +76,7 @@ def grasp_knowledge(service: Service, grasp_id: int) -> GraspKnowledge:
         if row is None:
             raise _missing_grasp(grasp_id)
         trials, successes = repositories.outcome_counts(session, [grasp_id]).get(grasp_id, (0, 0))
-        object_id = row.part.object_id
+        object_id = row.object_id
         tags = repositories.tags_of(row)
     rq = np.nan if row.robust_quality is None else row.robust_quality
     estimate = float(success_estimate(trials, successes, rq))

@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 
 from service.store import repositories
-from service.store.models import GraspRow, ObjectRow, PartRow
+from service.store.models import ObjectRow, PartRow, StoredGrasp
 from service.transfer import ORIGINS, PLANNED, TransferOutcome
 
 
@@ -72,8 +72,8 @@ def part_view(row: PartRow) -> dict[str, Any]:
     return {**object_part_view(row), "object_id": row.object_id}
 
 
-def stored_grasp_view(g: GraspRow) -> dict[str, Any]:
-    """A stored grasp row with its v2 fields and tags (when loaded)."""
+def stored_grasp_view(g: StoredGrasp) -> dict[str, Any]:
+    """A stored grasp with its v2 fields and tags."""
     pose = None if g.pose is None else np.reshape(g.pose, (4, 4))
     return {
         "id": g.id,

@@ -1,16 +1,17 @@
 """Tables: objects (with their cleaned mesh and its face labels), their parts (superquadric, occupancy
-bits, surface sample, D2), grasps (one packed record each), what is known of grasps (outcomes of
-trials) and user tags of parts and grasps."""
+bits, surface sample, D2), their grasps (in blocks: one packed value per part and write), what is known
+of grasps (outcomes of trials), user tags of parts and grasps, and the grasp id counter."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from datetime import datetime
 
 import numpy as np
 import sqlalchemy as sa
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
 
-from service.store.packing import GRASP_RECORD, decimals_of, poses_of
+from service.store.packing import decimals_of, poses_of, unpack_block
 
 NAMING = {
     "ix": "ix_%(column_0_label)s",
@@ -85,40 +86,80 @@ class PartRow(Base):
     gripper: Mapped[str | None] = mapped_column(sa.Text)
 
     object: Mapped[ObjectRow] = relationship(back_populates="parts")
-    grasps: Mapped[list[GraspRow]] = relationship(
-        back_populates="part", order_by="GraspRow.id", passive_deletes=True, cascade="all, delete-orphan"
+    blocks: Mapped[list[GraspBlockRow]] = relationship(
+        back_populates="part",
+        order_by="GraspBlockRow.first_grasp_id",
+        passive_deletes=True,
+        cascade="all, delete-orphan",
     )
     tag_rows: Mapped[list[PartTagRow]] = relationship(
         order_by="PartTagRow.tag", passive_deletes=True, cascade="all, delete-orphan"
     )
 
+    @property
+    def grasps(self) -> list[StoredGrasp]:
+        """The part's stored grasps in id order, with their tags, as the repository that read the part
+        loaded them (repositories.get_part, get_parts_with_grasps); an error for a part read without."""
+        loaded = self.__dict__.get("_grasps")
+        if loaded is None:
+            raise AttributeError(f"part {self.id} was read without its grasps")
+        return loaded
 
-class GraspRow(Base):
-    """One stored grasp of a part: its id, and its arrays packed in one record (service.store.packing).
+
+class GraspBlockRow(Base):
+    """Grasps stored together for one part (one ingest, or one import's grasps of the part): their ids
+    are first_grasp_id .. first_grasp_id + n_grasps - 1, their records one packed value (packing.pack_block).
+
+    own_gripper (the `gripper` column): set only for grasps imported for another gripper than their
+    part's were planned for; null means the part's.
+    Grasp ids come from the `counters` row 'grasps' and are never reused after a delete (clients keep
+    source_grasp_id); outcomes and grasp tags refer to a grasp by its id.
+    """
+
+    __tablename__ = "grasp_blocks"
+
+    first_grasp_id: Mapped[int] = mapped_column(primary_key=True, autoincrement=False)
+    part_id: Mapped[int] = mapped_column(sa.ForeignKey("parts.id", ondelete="CASCADE"), index=True)
+    n_grasps: Mapped[int]
+    own_gripper: Mapped[str | None] = mapped_column("gripper", sa.Text)
+    data: Mapped[bytes] = mapped_column(sa.LargeBinary)
+
+    part: Mapped[PartRow] = relationship(back_populates="blocks")
+
+    def records(self, *, poses: bool = True) -> np.ndarray:
+        """(n_grasps,) packing.GRASP_RECORD records of the block's grasps, in id order."""
+        return unpack_block(self.data, poses=poses)
+
+    @property
+    def grasp_ids(self) -> np.ndarray:
+        return np.arange(self.first_grasp_id, self.first_grasp_id + self.n_grasps, dtype=np.int64)
+
+
+class CounterRow(Base):
+    """A named counter ('grasps': the last grasp id handed out)."""
+
+    __tablename__ = "counters"
+
+    name: Mapped[str] = mapped_column(sa.String(32), primary_key=True)
+    value: Mapped[int] = mapped_column(sa.BigInteger)
+
+
+@dataclass(frozen=True)
+class StoredGrasp:
+    """One stored grasp: its id, part, object, record (packing.GRASP_RECORD), gripper label and tags.
 
     The properties read the record as the columns it replaced did: contacts and normals as 6 floats
     (jaw 1 then jaw 2), pose as 16 floats by rows, None where a grasp stored before v2 has no pose,
-    robust quality or clearance; gripper is the part's unless the grasp has its own (own_gripper, the
-    `gripper` column: set only for a grasp imported for another gripper than its part was planned for).
-    Float32 fields come back as the shortest decimal that is the same float32 (0.97, not 0.9700000286).
+    robust quality or clearance. Float32 fields come back as the shortest decimal that is the same
+    float32 (0.97, not 0.9700000286).
     """
 
-    __tablename__ = "grasps"
-    __table_args__ = {"sqlite_autoincrement": True}
-
-    id: Mapped[int] = mapped_column(primary_key=True)
-    part_id: Mapped[int] = mapped_column(sa.ForeignKey("parts.id", ondelete="CASCADE"), index=True)
-    data: Mapped[bytes] = mapped_column(sa.LargeBinary)
-    own_gripper: Mapped[str | None] = mapped_column("gripper", sa.Text)
-
-    part: Mapped[PartRow] = relationship(back_populates="grasps")
-    tag_rows: Mapped[list[GraspTagRow]] = relationship(
-        order_by="GraspTagRow.tag", passive_deletes=True, cascade="all, delete-orphan"
-    )
-
-    @property
-    def record(self) -> np.void:
-        return np.frombuffer(self.data, dtype=GRASP_RECORD)[0]
+    id: int
+    part_id: int
+    object_id: int
+    record: np.void
+    gripper: str | None
+    tags: list[str] = field(default_factory=list)
 
     @property
     def contacts(self) -> list[float]:
@@ -143,7 +184,7 @@ class GraspRow(Base):
 
     @property
     def pose(self) -> list[float] | None:
-        pose = poses_of(np.frombuffer(self.data, dtype=GRASP_RECORD))[0]
+        pose = poses_of(np.asarray(self.record).reshape(1))[0]
         return None if np.isnan(pose).any() else pose.ravel().tolist()
 
     @property
@@ -153,10 +194,6 @@ class GraspRow(Base):
     @property
     def clearance(self) -> float | None:
         return _value(self.record["clearance"])
-
-    @property
-    def gripper(self) -> str | None:
-        return self.own_gripper if self.own_gripper is not None else self.part.gripper
 
 
 def _value(x: np.floating) -> float | None:
@@ -174,7 +211,7 @@ class OutcomeRow(Base):
     __table_args__ = {"sqlite_autoincrement": True}
 
     id: Mapped[int] = mapped_column(primary_key=True)
-    grasp_id: Mapped[int] = mapped_column(sa.ForeignKey("grasps.id", ondelete="CASCADE"), index=True)
+    grasp_id: Mapped[int] = mapped_column(index=True)
     success: Mapped[bool]
     source: Mapped[str] = mapped_column(sa.String(100))
     note: Mapped[str | None] = mapped_column(sa.Text)
@@ -195,7 +232,7 @@ class GraspTagRow(Base):
 
     __tablename__ = "grasp_tags"
 
-    grasp_id: Mapped[int] = mapped_column(sa.ForeignKey("grasps.id", ondelete="CASCADE"), primary_key=True)
+    grasp_id: Mapped[int] = mapped_column(primary_key=True, autoincrement=False)
     tag: Mapped[str] = mapped_column(sa.String(50), primary_key=True)
 
 

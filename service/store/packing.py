@@ -1,21 +1,29 @@
 """How a stored grasp's arrays, a part's surface sample and its frame are packed into bytes.
 
-One grasp is one fixed-size little-endian record (GRASP_RECORD, 144 bytes) in `grasps.data`, where it
-used to be three JSON strings and five columns (~330 bytes). Precision: the contacts, which transfer
+In memory one grasp is one fixed-size little-endian record (GRASP_RECORD, 144 bytes). On disk the
+grasps stored together for one part (a block: `grasp_blocks.data`) are packed as one value
+(pack_block): the records' byte planes, each pose that the planner's own roll search reproduces kept
+as its roll index (one byte, in place of 48), in one LZMA2 stream: about 70 bytes a grasp.
+
+Precision: the contacts, which transfer
 carries over, and the quality, which orders grasps, stay float64, so transfers and orderings are
 bit-for-bit those of the JSON rows (the width is |c2 - c1|, computed, as it always was). The normals,
 robust quality, clearance and pose are only
 reported (GET /parts/{id}, export) and are float32: within 6e-8 of the planned value, far below any
 mesh's or gripper's tolerance. A pose's last row is always (0, 0, 0, 1) and is not stored; NaN marks
-a field a grasp stored before v2 does not have.
+a field a grasp stored before v2 does not have. A block gives back exactly the records packed (every
+bit, poses included: a roll index is used only where recomputing the pose gives its very float32s).
 """
 
 from __future__ import annotations
 
+import lzma
+import struct
 import zlib
 
 import numpy as np
 
+from gtp.poses import poses_from_contacts, roll_angles
 from gtp.registration import MAX_ALIGN_POINTS, subsample
 
 GRASP_RECORD = np.dtype(
@@ -61,9 +69,105 @@ def pack_grasps(
     return records
 
 
-def unpack_grasps(blobs: list[bytes]) -> np.ndarray:
-    """(k,) GRASP_RECORD records of k grasps.data values, in order (one join, no loop over fields)."""
-    return np.frombuffer(b"".join(blobs), dtype=GRASP_RECORD)
+# ---- blocks of grasps ----------------------------------------------------------------------------
+# A block value: _BLOCK_HEADER, then one raw LZMA2 stream of the byte planes of the k _BLOCK_FIELDS
+# records and then of the m poses kept as they are ((m, 3, 4) float32, in grasp order).
+_BLOCK_MAGIC = b"gb"
+_BLOCK_VERSION = 1
+# magic, version, roll count r, number of grasps k, number of poses kept m, centre depth (NaN: none)
+_BLOCK_HEADER = struct.Struct("<2sBBIId")
+# pose codes: 0 .. r-1 the roll index of poses_from_contacts(contacts, centre_depth, roll_angles(r));
+POSE_NONE = 254  # no pose (a grasp stored before v2): NaN
+POSE_KEPT = 255  # the pose as it is, after the records
+_BLOCK_KEPT = ("contacts", "quality", "normals", "faces", "robust_quality", "clearance")  # as they are
+
+
+def _block_fields() -> np.dtype:
+    """The dtype of a block's records: GRASP_RECORD's kept fields, then the pose code."""
+    fields = GRASP_RECORD.fields
+    assert fields is not None
+    return np.dtype([(name, fields[name][0]) for name in _BLOCK_KEPT] + [("pose_code", "u1")])
+
+
+_BLOCK_FIELDS = _block_fields()
+_BLOCK_FILTERS = [{"id": lzma.FILTER_LZMA2, "preset": 6, "dict_size": 1 << 20}]
+
+
+def pack_block(records: np.ndarray, centre_depth: float | None, rolls: int) -> bytes:
+    """The grasp_blocks.data value of (k,) GRASP_RECORD records, lossless (unpack_block gives them back).
+
+    centre_depth, rolls : the gripper's centre depth and the roll count its poses were searched over
+    (gtp.poses); a pose is kept as its roll index where poses_from_contacts with them reproduces every
+    float32 of it, and as it is otherwise (imported grasps, other grippers). None: every pose as it is.
+    """
+    records = np.ascontiguousarray(records, dtype=GRASP_RECORD)
+    k = len(records)
+    if not 0 < rolls < POSE_NONE:
+        raise ValueError(f"{rolls} rolls; a block codes 1 to {POSE_NONE - 1}")
+    posed = ~np.isnan(records["pose"]).any(axis=(1, 2))
+    codes = np.where(posed, POSE_KEPT, POSE_NONE).astype(np.uint8)
+    if centre_depth is not None and posed.any():
+        found = _rolled_poses(records["contacts"], centre_depth, rolls) == records["pose"][:, None]
+        match = found.all(axis=(2, 3)) & posed[:, None]
+        codes = np.where(match.any(axis=1), match.argmax(axis=1), codes).astype(np.uint8)
+    fields = np.zeros(k, dtype=_BLOCK_FIELDS)
+    for name in _BLOCK_KEPT:
+        fields[name] = records[name]
+    fields["pose_code"] = codes
+    kept = np.ascontiguousarray(records["pose"][codes == POSE_KEPT], dtype="<f4")
+    depth = np.nan if centre_depth is None else float(centre_depth)
+    header = _BLOCK_HEADER.pack(_BLOCK_MAGIC, _BLOCK_VERSION, rolls, k, len(kept), depth)
+    body = _record_planes(fields) + _record_planes(kept.reshape(len(kept), 12))
+    return header + lzma.compress(body, format=lzma.FORMAT_RAW, filters=_BLOCK_FILTERS)
+
+
+def unpack_block(value: bytes, *, poses: bool = True) -> np.ndarray:
+    """(k,) GRASP_RECORD records of a grasp_blocks.data value (pack_block), bit for bit those packed.
+
+    poses=False leaves every pose NaN and skips recomputing them (for readers of contacts and quality).
+    """
+    if len(value) < _BLOCK_HEADER.size or value[:2] != _BLOCK_MAGIC:
+        raise ValueError(f"not a block of grasps (it starts {value[:2]!r}, not {_BLOCK_MAGIC!r})")
+    _, version, rolls, k, m, depth = _BLOCK_HEADER.unpack_from(value)
+    if version != _BLOCK_VERSION:
+        raise ValueError(f"a block of grasps of format version {version}; this gtp reads {_BLOCK_VERSION}")
+    body = lzma.decompress(value[_BLOCK_HEADER.size :], format=lzma.FORMAT_RAW, filters=_BLOCK_FILTERS)
+    split = k * _BLOCK_FIELDS.itemsize
+    if len(body) != split + m * 48:
+        raise ValueError(f"a block of grasps of {len(body)} bytes where its header says {split + m * 48}")
+    fields = _from_planes(body[:split], _BLOCK_FIELDS, k)
+    records = np.zeros(k, dtype=GRASP_RECORD)
+    for name in _BLOCK_KEPT:
+        records[name] = fields[name]
+    records["pose"] = np.nan
+    if poses:
+        codes = fields["pose_code"]
+        kept = codes == POSE_KEPT
+        records["pose"][kept] = _from_planes(body[split:], np.dtype(("<f4", (3, 4))), m)
+        rolled = np.flatnonzero(codes < rolls)
+        if len(rolled):
+            every = _rolled_poses(records["contacts"], depth, rolls)  # all k, as packed
+            records["pose"][rolled] = every[rolled, codes[rolled]]
+    return records
+
+
+def _rolled_poses(contacts: np.ndarray, centre_depth: float, rolls: int) -> np.ndarray:
+    """(k, rolls, 3, 4) float32 the planner's poses of (k, 2, 3) contacts at each roll (gtp.poses)."""
+    poses = poses_from_contacts(np.asarray(contacts, dtype=np.float64), centre_depth, roll_angles(rolls))
+    return poses[:, :, :3, :].astype(np.float32)
+
+
+def _record_planes(records: np.ndarray) -> bytes:
+    """The bytes of (k,) fixed-size records, first byte of every record, then every second, and so on."""
+    row_bytes = records.itemsize * int(np.prod(records.shape[1:], dtype=np.int64))
+    raw = np.frombuffer(np.ascontiguousarray(records).tobytes(), dtype=np.uint8)
+    return np.ascontiguousarray(raw.reshape(len(records), row_bytes).T).tobytes()
+
+
+def _from_planes(planes: bytes, dtype: np.dtype, k: int) -> np.ndarray:
+    """(k,) records of dtype from their byte planes (_record_planes)."""
+    raw = np.frombuffer(planes, dtype=np.uint8).reshape(dtype.itemsize, k)
+    return np.frombuffer(np.ascontiguousarray(raw.T).tobytes(), dtype=dtype).copy()
 
 
 def decimals_of(values: np.ndarray) -> np.ndarray:

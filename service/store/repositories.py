@@ -9,13 +9,24 @@ from typing import Any
 import numpy as np
 import sqlalchemy as sa
 from sqlalchemy.dialects import postgresql, sqlite
-from sqlalchemy.orm import Session, contains_eager, defer, selectinload
+from sqlalchemy.orm import Session, defer, selectinload
 
+from gtp import tol
 from gtp.grasps import Grasps
 from gtp.similarity import shape_distribution
 from gtp.superquadric import Superquadric
+from service.grippers import gripper_of_label
 from service.store import meshpack, packing
-from service.store.models import GraspRow, GraspTagRow, ObjectRow, OutcomeRow, PartRow, PartTagRow
+from service.store.models import (
+    CounterRow,
+    GraspBlockRow,
+    GraspTagRow,
+    ObjectRow,
+    OutcomeRow,
+    PartRow,
+    PartTagRow,
+    StoredGrasp,
+)
 
 # Ids per IN (...) list: well under SQLite's bound-parameter limit, however old the SQLite.
 _IN_CHUNK = 500
@@ -108,14 +119,48 @@ def insert_object(
         row.parts.append(_part_row(part))
     session.add(row)
     session.flush()
-    # Grasps go in as one multi-row INSERT rather than one ORM object each: the write lock is held for
-    # a fraction of the time (bench/bench_reliability.py measures it).
-    grasp_rows = [
-        g for part, part_row in zip(parts, row.parts, strict=True) for g in _grasp_rows(part, part_row.id)
-    ]
-    if grasp_rows:
-        session.execute(sa.insert(GraspRow), grasp_rows)
+    # One block of grasps per part, their ids one range handed out for the whole object, in part order.
+    first = allocate_grasp_ids(session, sum(len(part.grasps) for part in parts))
+    blocks = []
+    for part, part_row in zip(parts, row.parts, strict=True):
+        if len(part.grasps):
+            records = _records(part.grasps, part.pose, part.robust_quality, part.clearance)
+            blocks.append(_block_row(part_row.id, first, records, part.gripper, None))
+            first += len(records)
+    if blocks:
+        session.execute(sa.insert(GraspBlockRow), blocks)
     return row
+
+
+def allocate_grasp_ids(session: Session, k: int) -> int:
+    """The first of k new grasp ids (a range no other writer gets; ids are never handed out twice)."""
+    if k <= 0:
+        return 0
+    # One UPDATE of the counter row: it locks that row until commit, so concurrent writers queue here.
+    last = session.execute(
+        sa.update(CounterRow)
+        .where(CounterRow.name == "grasps")
+        .values(value=CounterRow.value + k)
+        .returning(CounterRow.value)
+    ).scalar_one_or_none()
+    if last is None:
+        raise RuntimeError("the database has no grasp id counter; run `gtp migrate` to bring it up to date")
+    return int(last) - k + 1
+
+
+def _block_row(
+    part_id: int, first: int, records: np.ndarray, part_gripper: str | None, own_gripper: str | None
+) -> dict:
+    """The grasp_blocks row of records stored for one part with ids first .. first + k - 1."""
+    gripper = gripper_of_label(own_gripper if own_gripper is not None else part_gripper)
+    depth = None if gripper is None else gripper.centre_depth
+    return {
+        "first_grasp_id": first,
+        "part_id": part_id,
+        "n_grasps": len(records),
+        "own_gripper": own_gripper,
+        "data": packing.pack_block(records, depth, tol.ROLLS),
+    }
 
 
 def face_labels_of(n_faces: int, parts: Sequence[NewPart]) -> np.ndarray:
@@ -148,16 +193,10 @@ def _part_row(part: NewPart) -> PartRow:
     )
 
 
-def _grasp_rows(part: NewPart, part_id: int) -> list[dict]:
-    """The grasps table rows of a new part's grasps."""
-    records = _records(part.grasps, part.pose, part.robust_quality, part.clearance)
-    return [{"part_id": part_id, "data": record.tobytes()} for record in records]
-
-
 def _records(
     g: Grasps, pose: np.ndarray | None, robust_quality: np.ndarray | None, clearance: np.ndarray | None
 ) -> np.ndarray:
-    """(k,) packing.GRASP_RECORD records of k grasps (the grasps.data values)."""
+    """(k,) packing.GRASP_RECORD records of k grasps."""
     return packing.pack_grasps(g.contacts, g.normals, g.faces, g.quality, pose, robust_quality, clearance)
 
 
@@ -172,7 +211,16 @@ def get_object(session: Session, object_id: int) -> ObjectRow | None:
 
 
 def delete_object(session: Session, object_id: int) -> bool:
-    """True when the object existed; its parts and grasps go with it (ON DELETE CASCADE)."""
+    """True when the object existed; its parts, grasps (ON DELETE CASCADE) and the grasps' outcomes and
+    tags go with it."""
+    in_object = (
+        sa.select(GraspBlockRow.first_grasp_id, GraspBlockRow.n_grasps)
+        .join(PartRow, GraspBlockRow.part_id == PartRow.id)
+        .where(PartRow.object_id == object_id)
+    )
+    for first, n in session.execute(in_object).all():
+        for table in (OutcomeRow, GraspTagRow):
+            session.execute(sa.delete(table).where(table.grasp_id.between(first, first + n - 1)))
     result = session.execute(sa.delete(ObjectRow).where(ObjectRow.id == object_id))
     return bool(result.rowcount)  # type: ignore[attr-defined]
 
@@ -219,12 +267,16 @@ def list_parts(
 
 
 def get_part(session: Session, part_id: int) -> PartRow | None:
+    """The part with its tags, and its grasps (PartRow.grasps) with theirs."""
     query = (
         sa.select(PartRow)
         .where(PartRow.id == part_id)
-        .options(*_blobs_deferred(), _grasps_with_their_part(), selectinload(PartRow.tag_rows))
+        .options(*_blobs_deferred(), selectinload(PartRow.tag_rows))
     )
-    return session.scalars(query).one_or_none()
+    row = session.scalars(query).one_or_none()
+    if row is not None:
+        _load_grasps(session, [row])
+    return row
 
 
 def get_parts_of_object(session: Session, object_id: int) -> list[PartRow]:
@@ -245,9 +297,61 @@ def get_parts_with_grasps(session: Session, part_ids: Sequence[int]) -> dict[int
     query = (
         sa.select(PartRow)
         .where(PartRow.id.in_([int(i) for i in part_ids]))
-        .options(_grasps_with_their_part(), selectinload(PartRow.object), selectinload(PartRow.tag_rows))
+        .options(selectinload(PartRow.object), selectinload(PartRow.tag_rows))
     )
-    return {row.id: row for row in session.scalars(query)}
+    rows = list(session.scalars(query))
+    _load_grasps(session, rows)
+    return {row.id: row for row in rows}
+
+
+def _load_grasps(session: Session, rows: Sequence[PartRow]) -> None:
+    """Set PartRow.grasps of the parts: their stored grasps in id order, with tags (two queries)."""
+    blocks: dict[int, list[GraspBlockRow]] = {row.id: [] for row in rows}
+    for chunk in _chunks(blocks):
+        query = sa.select(GraspBlockRow).where(GraspBlockRow.part_id.in_(chunk))
+        for block in session.scalars(query.order_by(GraspBlockRow.first_grasp_id)):
+            blocks[block.part_id].append(block)
+    every = [block for found in blocks.values() for block in found]
+    tags = {k: sorted(v) for k, v in _tags_in_blocks(session, every).items()}
+    for row in rows:
+        row.__dict__["_grasps"] = _stored_grasps(row, blocks[row.id], tags)
+
+
+def _stored_grasps(
+    part: PartRow, blocks: Sequence[GraspBlockRow], tags: dict[int, list[str]]
+) -> list[StoredGrasp]:
+    """The grasps of a part's blocks (in id order) as StoredGrasps with their tags."""
+    grasps = []
+    for block in blocks:
+        gripper = block.own_gripper if block.own_gripper is not None else part.gripper
+        for grasp_id, record in zip(block.grasp_ids.tolist(), block.records(), strict=True):
+            grasp_tags = tags.get(grasp_id, [])
+            grasps.append(StoredGrasp(grasp_id, part.id, part.object_id, record, gripper, grasp_tags))
+    return grasps
+
+
+def _tags_in_blocks(session: Session, blocks: Sequence[GraspBlockRow]) -> dict[int, frozenset[str]]:
+    """The tags of every tagged grasp of the blocks (by id ranges, not a list of every id)."""
+    found: dict[int, set[str]] = {}
+    for first, last in _id_ranges(blocks):
+        query = sa.select(GraspTagRow.grasp_id, GraspTagRow.tag).where(
+            GraspTagRow.grasp_id.between(first, last)
+        )
+        for grasp_id, tag in session.execute(query):
+            found.setdefault(int(grasp_id), set()).add(tag)
+    return {k: frozenset(v) for k, v in found.items()}
+
+
+def _id_ranges(blocks: Sequence[Any]) -> list[tuple[int, int]]:
+    """(first, last) grasp ids of the blocks (rows with first_grasp_id and n_grasps), adjacent ones merged."""
+    spans = sorted((int(b.first_grasp_id), int(b.first_grasp_id) + int(b.n_grasps) - 1) for b in blocks)
+    merged: list[tuple[int, int]] = []
+    for first, last in spans:
+        if merged and first == merged[-1][1] + 1:
+            merged[-1] = (merged[-1][0], last)
+        else:
+            merged.append((first, last))
+    return merged
 
 
 @dataclass(frozen=True)
@@ -294,27 +398,31 @@ def source_parts(session: Session, part_ids: Iterable[int]) -> dict[int, SourceP
         .order_by(PartTagRow.tag)
     ):
         part_tags.setdefault(int(part_id), []).append(tag)
-    grasp_rows: dict[int, list[tuple[int, bytes]]] = {}
-    for grasp_id, part_id, data in db.execute(
-        sa.select(GraspRow.id, GraspRow.part_id, GraspRow.data)
-        .where(GraspRow.part_id.in_(wanted))
-        .order_by(GraspRow.part_id, GraspRow.id)
+    blocks: dict[int, list[Any]] = {}
+    for block in db.execute(
+        sa.select(
+            GraspBlockRow.first_grasp_id, GraspBlockRow.n_grasps, GraspBlockRow.part_id, GraspBlockRow.data
+        )
+        .where(GraspBlockRow.part_id.in_(wanted))
+        .order_by(GraspBlockRow.part_id, GraspBlockRow.first_grasp_id)
     ):
-        grasp_rows.setdefault(int(part_id), []).append((int(grasp_id), data))
-    every = [g for rows in grasp_rows.values() for g, _ in rows]
-    counts, tags = outcome_counts(session, every), tags_of_grasps(session, every)
-    return {int(p.id): _source_part(p, grasp_rows.get(int(p.id), []), part_tags, counts, tags) for p in parts}
+        blocks.setdefault(int(block.part_id), []).append(block)
+    every = [b for found in blocks.values() for b in found]
+    counts, tags = _outcomes_in_blocks(session, every), _tags_in_blocks(session, every)
+    return {int(p.id): _source_part(p, blocks.get(int(p.id), []), part_tags, counts, tags) for p in parts}
 
 
 def _source_part(
     p: Any,
-    grasps: list[tuple[int, bytes]],
+    blocks: list[Any],
     part_tags: dict[int, list[str]],
     counts: dict[int, tuple[int, int]],
     tags: dict[int, frozenset[str]],
 ) -> SourcePart:
-    ids = np.array([g for g, _ in grasps], dtype=np.int64)
-    stored = _grasps_of(packing.unpack_grasps([d for _, d in grasps])) if grasps else Grasps.empty()
+    ids = np.concatenate([_ids_of(b) for b in blocks]) if blocks else np.zeros(0, dtype=np.int64)
+    # Transfer reads contacts, normals, faces and quality: the poses are not recomputed.
+    records = [packing.unpack_block(b.data, poses=False) for b in blocks]
+    stored = _grasps_of(np.concatenate(records)) if blocks else Grasps.empty()
     tried = np.array([counts.get(int(i), (0, 0)) for i in ids], dtype=np.int64).reshape(-1, 2)
     grasp_tags = np.empty(len(ids), dtype=object)
     for i, g in enumerate(ids.tolist()):
@@ -358,14 +466,31 @@ def load_occupancy(
 
 
 # ---- grasps and what is known of them ------------------------------------------------------------
-def get_grasp(session: Session, grasp_id: int) -> GraspRow | None:
-    """One stored grasp with its tags and its part (for the object id)."""
-    query = (
-        sa.select(GraspRow)
-        .where(GraspRow.id == grasp_id)
-        .options(selectinload(GraspRow.tag_rows), selectinload(GraspRow.part).options(*_blobs_deferred()))
-    )
-    return session.scalars(query).one_or_none()
+def _block_of(session: Session, grasp_id: int) -> GraspBlockRow | None:
+    """The block that holds the grasp id, None when no stored grasp has it (an index probe)."""
+    block = session.scalars(
+        sa.select(GraspBlockRow)
+        .where(GraspBlockRow.first_grasp_id <= grasp_id)
+        .order_by(GraspBlockRow.first_grasp_id.desc())
+        .limit(1)
+    ).one_or_none()
+    if block is None or grasp_id >= block.first_grasp_id + block.n_grasps:
+        return None
+    return block
+
+
+def get_grasp(session: Session, grasp_id: int) -> StoredGrasp | None:
+    """One stored grasp with its tags, part and object."""
+    block = _block_of(session, grasp_id)
+    if block is None:
+        return None
+    part = session.scalars(
+        sa.select(PartRow).where(PartRow.id == block.part_id).options(*_blobs_deferred())
+    ).one()
+    record = block.records()[grasp_id - block.first_grasp_id]
+    gripper = block.own_gripper if block.own_gripper is not None else part.gripper
+    tags = sorted(tags_of_grasps(session, [grasp_id]).get(grasp_id, frozenset()))
+    return StoredGrasp(grasp_id, part.id, part.object_id, record, gripper, tags)
 
 
 def add_grasps(
@@ -378,35 +503,34 @@ def add_grasps(
 ) -> list[int]:
     """Ids of k new grasps, in order: (k,) part ids, k Grasps, (k, 4, 4) poses, (k,) robust quality.
 
-    Each part's n_grasps grows by the grasps added to it.
+    One new block per part; each part's n_grasps grows by the grasps added to it.
     """
     k = len(part_ids)
     if k == 0:
         return []
     records = _records(grasps, pose, robust_quality, None)
-    # The gripper label is the part's; a grasp keeps its own only where it differs (an import for
+    parts = np.asarray(part_ids, dtype=np.int64)
+    # The gripper label is the part's; a block keeps its own only where it differs (an import for
     # another gripper than the part's grasps were planned for).
-    ids_asked = sorted({int(p) for p in part_ids})
+    asked = sorted(set(parts.tolist()))
     planned_for = dict(
-        session.execute(sa.select(PartRow.id, PartRow.gripper).where(PartRow.id.in_(ids_asked))).all()
+        session.execute(sa.select(PartRow.id, PartRow.gripper).where(PartRow.id.in_(asked))).all()
     )
-    rows = [
-        {
-            "part_id": int(p),
-            "data": record.tobytes(),
-            "own_gripper": None if planned_for.get(int(p)) == gripper else gripper,
-        }
-        for p, record in zip(part_ids, records, strict=True)
-    ]
-    ids = session.scalars(sa.insert(GraspRow).returning(GraspRow.id, sort_by_parameter_order=True), rows)
-    added = np.bincount(np.asarray(part_ids, dtype=np.int64))
-    for part_id in np.flatnonzero(added):
+    first = allocate_grasp_ids(session, k)
+    ids = np.zeros(k, dtype=np.int64)
+    blocks = []
+    for part_id in asked:
+        mine = np.flatnonzero(parts == part_id)  # input order within the part
+        ids[mine] = first + np.arange(len(mine))
+        part_gripper = planned_for.get(part_id)
+        own = None if part_gripper == gripper else gripper
+        blocks.append(_block_row(part_id, first, records[mine], part_gripper, own))
+        first += len(mine)
         session.execute(
-            sa.update(PartRow)
-            .where(PartRow.id == int(part_id))
-            .values(n_grasps=PartRow.n_grasps + int(added[part_id]))
+            sa.update(PartRow).where(PartRow.id == part_id).values(n_grasps=PartRow.n_grasps + len(mine))
         )
-    return [int(i) for i in ids]
+    session.execute(sa.insert(GraspBlockRow), blocks)
+    return ids.tolist()
 
 
 def add_outcomes(
@@ -446,8 +570,26 @@ def outcome_counts(session: Session, grasp_ids: Iterable[int]) -> dict[int, tupl
     return counts
 
 
+def _outcomes_in_blocks(session: Session, blocks: Sequence[Any]) -> dict[int, tuple[int, int]]:
+    """(trials, successes) of every tried grasp of the blocks (by id ranges, not a list of every id)."""
+    counts: dict[int, tuple[int, int]] = {}
+    for first, last in _id_ranges(blocks):
+        query = (
+            sa.select(
+                OutcomeRow.grasp_id,
+                sa.func.count(),
+                sa.func.sum(sa.case((OutcomeRow.success, 1), else_=0)),
+            )
+            .where(OutcomeRow.grasp_id.between(first, last))
+            .group_by(OutcomeRow.grasp_id)
+        )
+        for grasp_id, trials, successes in session.execute(query):
+            counts[int(grasp_id)] = (int(trials), int(successes or 0))
+    return counts
+
+
 def grasp_exists(session: Session, grasp_id: int) -> bool:
-    return session.scalar(sa.select(GraspRow.id).where(GraspRow.id == grasp_id)) is not None
+    return _block_of(session, grasp_id) is not None
 
 
 # ---- tags ---------------------------------------------------------------------------------------
@@ -494,8 +636,10 @@ def tags_of_grasps(session: Session, grasp_ids: Iterable[int]) -> dict[int, froz
     return {k: frozenset(v) for k, v in found.items()}
 
 
-def tags_of(row: PartRow | GraspRow) -> list[str]:
+def tags_of(row: PartRow | StoredGrasp) -> list[str]:
     """A loaded part's or grasp's tags, sorted."""
+    if isinstance(row, StoredGrasp):
+        return list(row.tags)
     return [t.tag for t in row.tag_rows]
 
 
@@ -514,10 +658,11 @@ def superquadric_of(row: PartRow) -> Superquadric:
 
 
 def grasps_of(row: PartRow) -> tuple[Grasps, np.ndarray]:
-    """The part's stored grasps and (k,) int their ids."""
+    """The part's stored grasps (as loaded: PartRow.grasps) and (k,) int their ids."""
     if not row.grasps:
         return Grasps.empty(), np.zeros(0, dtype=np.int64)
-    return _grasps_of(packing.unpack_grasps([g.data for g in row.grasps])), _ids_of(row.grasps)
+    records = np.array([g.record for g in row.grasps], dtype=packing.GRASP_RECORD)
+    return _grasps_of(records), np.array([g.id for g in row.grasps], dtype=np.int64)
 
 
 def _grasps_of(records: np.ndarray) -> Grasps:
@@ -529,36 +674,38 @@ def _grasps_of(records: np.ndarray) -> Grasps:
     )
 
 
-def _ids_of(rows: Sequence[GraspRow]) -> np.ndarray:
-    return np.fromiter((g.id for g in rows), dtype=np.int64, count=len(rows))
+def _ids_of(block: Any) -> np.ndarray:
+    """(n_grasps,) int the grasp ids of a block (a row with first_grasp_id and n_grasps)."""
+    return np.arange(block.first_grasp_id, block.first_grasp_id + block.n_grasps, dtype=np.int64)
 
 
 def object_grasps(session: Session, object_id: int) -> StoredGrasps:
     """Every stored grasp of the object's parts, by part index then grasp id."""
     query = (
-        sa.select(GraspRow)
-        .join(PartRow)
+        sa.select(GraspBlockRow.first_grasp_id, GraspBlockRow.n_grasps, GraspBlockRow.part_id,
+                  GraspBlockRow.own_gripper, GraspBlockRow.data, PartRow.gripper)
+        .join(PartRow, GraspBlockRow.part_id == PartRow.id)
         .where(PartRow.object_id == object_id)
-        .order_by(PartRow.index, GraspRow.id)
-        .options(contains_eager(GraspRow.part).load_only(PartRow.id, PartRow.gripper))
-    )
-    return stored_grasps_of(list(session.scalars(query)))
-
-
-def stored_grasps_of(rows: Sequence[GraspRow]) -> StoredGrasps:
-    """The grasp rows as arrays with their v2 fields."""
-    if not rows:
+        .order_by(PartRow.index, GraspBlockRow.first_grasp_id)
+    )  # fmt: skip
+    blocks = session.execute(query).all()
+    if not blocks:
         empty = np.zeros(0, dtype=np.int64)
         return StoredGrasps(empty, empty, Grasps.empty(), np.zeros((0, 4, 4)), np.zeros(0), [])
-    records = packing.unpack_grasps([g.data for g in rows])
+    records = np.concatenate([packing.unpack_block(b.data) for b in blocks])
     return StoredGrasps(
-        part_ids=np.fromiter((g.part_id for g in rows), dtype=np.int64, count=len(rows)),
-        ids=_ids_of(rows),
+        part_ids=np.concatenate([np.full(b.n_grasps, b.part_id, dtype=np.int64) for b in blocks]),
+        ids=np.concatenate([_ids_of(b) for b in blocks]),
         grasps=_grasps_of(records),
         pose=packing.poses_of(records),
         robust_quality=packing.decimals_of(records["robust_quality"]),
-        grippers=[g.gripper for g in rows],
+        grippers=[_gripper_of(b) for b in blocks for _ in range(b.n_grasps)],
     )
+
+
+def _gripper_of(block: Any) -> str | None:
+    """The gripper label of a block's grasps: its own, else its part's (a row with both)."""
+    return block.own_gripper if block.own_gripper is not None else block.gripper
 
 
 def points_of(row: PartRow) -> np.ndarray:
@@ -577,9 +724,3 @@ def _blobs_deferred() -> tuple:
 
 def _parts_without_blobs():  # type: ignore[no-untyped-def]
     return selectinload(ObjectRow.parts).options(*_blobs_deferred())
-
-
-def _grasps_with_their_part():  # type: ignore[no-untyped-def]
-    # A grasp's gripper is (mostly) its part's: the back-reference is set from the identity map, no query.
-    grasps = selectinload(PartRow.grasps)
-    return grasps.options(selectinload(GraspRow.part), selectinload(GraspRow.tag_rows))

@@ -19,7 +19,7 @@ import trimesh
 from gtp.catalog import demo_catalog
 from gtp.gripper import FRANKA, PRESETS, ROBOTIQ_2F85
 from service.cli import main
-from service.store.packing import GRASP_RECORD
+from service.store.packing import pack_block, unpack_block
 from tests.gtp.robot_checks import contacts_between_pads, opened_gripper_hits
 
 
@@ -245,16 +245,20 @@ def test_grasps_stored_before_v2_are_exported_without_a_pose(client, database_ur
     engine = sa.create_engine(database_url)
     with engine.begin() as connection:
         # The part of the first grasp as stored before v2: no pose, robust quality, clearance or gripper.
-        old, part_id = connection.execute(sa.text("SELECT id, part_id FROM grasps ORDER BY id LIMIT 1")).one()
+        old, part_id = connection.execute(
+            sa.text("SELECT first_grasp_id, part_id FROM grasp_blocks ORDER BY first_grasp_id LIMIT 1")
+        ).one()
         rows = connection.execute(
-            sa.text("SELECT id, data FROM grasps WHERE part_id = :p"), {"p": part_id}
+            sa.text("SELECT first_grasp_id, data FROM grasp_blocks WHERE part_id = :p"), {"p": part_id}
         ).all()
-        for grasp_id, data in rows:
-            record = np.frombuffer(data, dtype=GRASP_RECORD).copy()
-            record["pose"], record["robust_quality"], record["clearance"] = np.nan, np.nan, np.nan
+        for first, data in rows:
+            records = unpack_block(data)
+            records["pose"], records["robust_quality"], records["clearance"] = np.nan, np.nan, np.nan
             connection.execute(
-                sa.text("UPDATE grasps SET data = :d WHERE id = :i"), {"d": record.tobytes(), "i": grasp_id}
+                sa.text("UPDATE grasp_blocks SET data = :d WHERE first_grasp_id = :i"),
+                {"d": pack_block(records, None, 16), "i": first},
             )
+        n_old = sum(len(unpack_block(data)) for _, data in rows)
         connection.execute(sa.text("UPDATE parts SET gripper = NULL WHERE id = :p"), {"p": part_id})
     engine.dispose()
     object_id = stored["object"]["id"]
@@ -262,7 +266,7 @@ def test_grasps_stored_before_v2_are_exported_without_a_pose(client, database_ur
     by_id = {g["id"]: g for g in body["grasps"]}
     assert by_id[old]["pose"] is None and by_id[old]["gripper"] is None
     with h5py.File(io.BytesIO(client.get(f"/objects/{object_id}/grasps?format=acronym").content), "r") as f:
-        assert old not in f["grasps/ids"][()] and f.attrs["skipped_without_pose"] == len(rows)
+        assert old not in f["grasps/ids"][()] and f.attrs["skipped_without_pose"] == n_old
     # A stored grasp without a pose still transfers: it is posed on the query.
     response = client.post("/transfer", files={"mesh": ("q.stl", sm.export(sm.capsule(), "stl"))})
     assert response.status_code == 200 and all(g["pose"] is not None for g in response.json()["grasps"])

@@ -43,7 +43,7 @@ PROTOCOL = Protocol(("paper", "gtp"), seed=0, grasps_per_part=12)
 def _clean(database_url: str) -> None:
     engine = sa.create_engine(database_url)
     with engine.begin() as connection:
-        for table in ("grasps", "parts", "objects"):
+        for table in ("grasp_blocks", "parts", "objects"):
             connection.execute(sa.text(f"DELETE FROM {table}"))
     engine.dispose()
 

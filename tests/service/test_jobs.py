@@ -198,7 +198,8 @@ def test_a_worker_killed_mid_job_hands_it_on_and_it_is_stored_once(
             parts = connection.execute(sa.text("SELECT id, n_grasps FROM parts")).all()
             for part_id, n_grasps in parts:
                 stored = connection.execute(
-                    sa.text("SELECT count(*) FROM grasps WHERE part_id = :p"), {"p": part_id}
+                    sa.text("SELECT coalesce(sum(n_grasps), 0) FROM grasp_blocks WHERE part_id = :p"),
+                    {"p": part_id},
                 ).scalar()
                 assert stored == n_grasps  # every part whole
     finally:

@@ -106,7 +106,7 @@ def test_upgrade_from_0002_keeps_every_part_and_grasp(empty_url: str) -> None:
             stored = repositories.object_grasps(session, 2)
             stored_points = repositories.points_of(row)
             d2 = repositories.shape_distribution_of(row)
-            columns = {c["name"]: c["type"] for c in sa.inspect(session.connection()).get_columns("grasps")}
+            columns = {c["name"] for c in sa.inspect(session.connection()).get_columns("grasp_blocks")}
             part_columns = {c["name"] for c in sa.inspect(session.connection()).get_columns("parts")}
     finally:
         engine.dispose()
@@ -133,7 +133,7 @@ def test_upgrade_from_0002_keeps_every_part_and_grasp(empty_url: str) -> None:
     ]
     assert labels is not None and labels.tolist() == [0, 0, 0, -1, -1, -1]
     # Structural: no JSON left for grasp arrays (gripper: only a grasp's own, null here), no face indices.
-    assert set(columns) == {"id", "part_id", "data", "gripper"}
+    assert columns == {"first_grasp_id", "part_id", "n_grasps", "data", "gripper"}
     assert "face_indices" not in part_columns
 
 

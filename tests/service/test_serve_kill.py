@@ -64,8 +64,9 @@ def _partial_rows(engine: sa.Engine) -> tuple[list, list]:
     with engine.connect() as db:
         short_parts = db.execute(
             sa.text(
-                "SELECT p.id, p.n_grasps, count(g.id) FROM parts p LEFT JOIN grasps g ON g.part_id = p.id "
-                "GROUP BY p.id, p.n_grasps HAVING count(g.id) != p.n_grasps"
+                "SELECT p.id, p.n_grasps, coalesce(sum(b.n_grasps), 0) FROM parts p "
+                "LEFT JOIN grasp_blocks b ON b.part_id = p.id "
+                "GROUP BY p.id, p.n_grasps HAVING coalesce(sum(b.n_grasps), 0) != p.n_grasps"
             )
         ).all()
         empty_objects = db.execute(

@@ -149,7 +149,7 @@ def test_migration_0006_down_and_up_keeps_every_object_part_and_grasp(empty_url:
         service.close()
     engine = sa.create_engine(empty_url)
     with engine.begin() as db:
-        first = db.execute(sa.text("SELECT MIN(id) FROM grasps")).scalar_one()
+        first = db.execute(sa.text("SELECT MIN(first_grasp_id) FROM grasp_blocks")).scalar_one()
         db.execute(
             sa.text("INSERT INTO outcomes (grasp_id, success, source) VALUES (:g, true, 'robot')"),
             {"g": first},
