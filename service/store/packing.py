@@ -90,7 +90,17 @@ def _block_fields() -> np.dtype:
 
 
 _BLOCK_FIELDS = _block_fields()
-_BLOCK_FILTERS = [{"id": lzma.FILTER_LZMA2, "preset": 6, "dict_size": 1 << 20}]
+# lc = lp = pb = 0: byte planes of numbers have no text-like context; a 1 MiB window holds any block.
+_BLOCK_FILTERS = [
+    {
+        "id": lzma.FILTER_LZMA2,
+        "preset": 9 | lzma.PRESET_EXTREME,
+        "dict_size": 1 << 20,
+        "lc": 0,
+        "lp": 0,
+        "pb": 0,
+    }
+]
 
 
 def pack_block(records: np.ndarray, centre_depth: float | None, rolls: int) -> bytes:
