@@ -15,7 +15,8 @@ outcomes and grasp_tags keep their grasp_id values; their foreign keys to grasps
 longer a row), and the store deletes them with their object. On SQLite the two tables are copied and
 renamed (batch mode) before grasps is dropped: with foreign keys on, dropping grasps while they still
 referenced it would cascade into them. Downgrade expands the blocks back into rows with the same ids
-and records, and the foreign keys come back.
+and records, and the foreign keys come back. Neither database returns the dropped table's bytes to the
+file system by itself: VACUUM (SQLite) or VACUUM FULL (Postgres) does, once.
 """
 
 from __future__ import annotations
