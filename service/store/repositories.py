@@ -144,7 +144,9 @@ def allocate_grasp_ids(session: Session, k: int) -> int:
         .returning(CounterRow.value)
     ).scalar_one_or_none()
     if last is None:
-        raise RuntimeError("the database has no grasp id counter; run `gtp db upgrade` to bring it up to date")
+        raise RuntimeError(
+            "the database has no grasp id counter; run `gtp db upgrade` to bring it up to date"
+        )
     return int(last) - k + 1
 
 

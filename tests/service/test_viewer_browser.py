@@ -37,7 +37,7 @@ def site(database_url: str, tmp_path_factory: pytest.TempPathFactory):  # type: 
 
     engine = sa.create_engine(database_url)
     with engine.begin() as connection:
-        for table in ("grasps", "parts", "objects"):
+        for table in ("grasp_blocks", "parts", "objects"):
             connection.execute(sa.text(f"DELETE FROM {table}"))
     engine.dispose()
     app = create_app(Settings(database_url=database_url))
