@@ -138,16 +138,27 @@ class CollisionChecker:
         ask = self._grid.may_touch(
             (centres - reach).reshape(-1, 3), (centres + reach).reshape(-1, 3)
         ).reshape(reach.shape[:2])
-        hit = np.zeros(len(poses), dtype=bool)
-        rows, cols = np.nonzero(ask)  # row-major: each pose's boxes in order
-        rotations, translations = world[rows, cols, :3, :3], world[rows, cols, :3, 3]
-        for j, (i, b) in enumerate(zip(rows.tolist(), cols.tolist(), strict=True)):
-            if hit[i]:
+        # A pose collides when any of its boxes does, so the order boxes are asked in changes only how
+        # many fcl calls it takes: the largest box first (the palm, which meets the mesh far more often
+        # than the fingers), and a pose's other boxes only while it is still free.
+        order = np.argsort(-np.prod(grown, axis=1), kind="stable")
+        rows, ranks = np.nonzero(ask[:, order])  # row-major: each pose's boxes, largest first
+        cols = order[ranks]
+        rotations = list(np.ascontiguousarray(world[rows, cols, :3, :3]))
+        translations = list(np.ascontiguousarray(world[rows, cols, :3, 3]))
+        found = [False] * len(poses)  # a list: indexing it in the loop is cheaper than a numpy array's
+        target, request = self._object, self._request
+        for i, b, rotation, translation in zip(
+            rows.tolist(), cols.tolist(), rotations, translations, strict=True
+        ):
+            if found[i]:
                 continue
             box = boxes[b]
-            box.setTransform(fcl.Transform(rotations[j], translations[j]))
-            if fcl.collide(box, self._object, self._request, fcl.CollisionResult()):
-                hit[i] = True
+            box.setRotation(rotation)
+            box.setTranslation(translation)
+            if fcl.collide(box, target, request, fcl.CollisionResult()):
+                found[i] = True
+        hit = np.array(found, dtype=bool)
         if self._watertight and not hit.all():
             free = np.flatnonzero(~hit)
             inside = self.mesh.contains(centres[free].reshape(-1, 3)).reshape(len(free), -1).any(axis=1)
