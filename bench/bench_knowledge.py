@@ -48,11 +48,12 @@ from _common import header, load_line, meshes_present, parser, skip, table
 
 from gtp.catalog import demo_catalog
 from gtp.gripper import ROBOTIQ_2F85
+from gtp.knowledge import SuccessModel, shake_features
 from gtp.poses import CollisionChecker
 from gtp.rays import RayCaster
 from gtp.robot_grasps import plan_robot_grasps
 from gtp.robust import RobustModel
-from gtp.simulation import ShakeTest, simulate_grasps
+from gtp.simulation import ShakeTest, mass_properties, simulate_grasps
 from service.transfer import MIN_GRASPS_PER_PART
 
 MU = 0.5
@@ -303,8 +304,8 @@ class Fresh:
 
 
 def top_sets(
-    service, query: Query, top: int, seed: int, per_part: int, prior: float | None
-):  # -> dict of name -> found grasps
+    service, query: Query, top: int, seed: int, per_part: int, prior, model=None
+):  # -> dict of name -> found grasps (prior: a float, a function of the found grasps, or None)
     from service.transfer import transfer_mesh
 
     common = dict(
@@ -314,7 +315,57 @@ def top_sets(
     by_predicted = transfer_mesh(service, query.mesh, rank_by="predicted_success", prior=prior, **common)
     by_quality = transfer_mesh(service, query.mesh, rank_by="quality", **common)
     planned = plan_robot_grasps(query.mesh, top, GRIPPER, MU, rng=np.random.default_rng(300 + seed))
-    return {"predicted": by_predicted, "quality": by_quality, "planned": planned.grasps}
+    sets = {"predicted": by_predicted, "quality": by_quality, "planned": planned.grasps}
+    if model is not None:
+        # What the model does for planning alone: its top N of 2N planned grasps (seeded as `planned`).
+        more = plan_robot_grasps(
+            query.mesh, 2 * top, GRIPPER, MU, rng=np.random.default_rng(300 + seed)
+        ).grasps
+        order = np.argsort(-model(more.pose, more.robust_quality, more.grasps), kind="stable")[:top]
+        sets["planned, model"] = more.take(order)
+    return sets
+
+
+def stored_features(service) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Every posed stored grasp's gtp.knowledge.shake_features on its own object's kept mesh, with its
+    (trials, successes) and its object id: (g, F), (g,), (g,), (g,)."""
+    import trimesh
+
+    from service.store import repositories
+
+    rows: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+    with service.db.read() as session:
+        for row in repositories.list_objects(session, limit=1_000_000, offset=0):
+            vertices, faces = repositories.object_mesh(session, row.id)
+            com, mass = mass_properties(trimesh.Trimesh(vertices, faces, process=False))
+            grasps = repositories.object_grasps(session, row.id)
+            counts = repositories.outcome_counts(session, grasps.ids.tolist())
+            posed = ~np.isnan(grasps.pose).any(axis=(1, 2))
+            g = grasps.grasps
+            features = shake_features(
+                grasps.pose[posed], GRIPPER.centre_depth, GRIPPER.max_opening, grasps.robust_quality[posed],
+                g.quality[posed], g.width[posed], com, mass,
+            )  # fmt: skip
+            tried = np.array([counts.get(int(i), (0, 0)) for i in grasps.ids[posed]], dtype=np.int64)
+            rows.append((features, tried[:, 0], tried[:, 1], np.full(len(tried), row.id)))
+    return tuple(np.concatenate(column) for column in zip(*rows, strict=True))  # type: ignore[return-value]
+
+
+def learned_prior(training, query: Query):  # -> (prior for transfer_mesh, model of pose, rq, grasps)
+    """A SuccessModel fitted to the stored trials of every object the query does not exclude, as a prior
+    of transfer_mesh (a function of the posed grasps) and as a scorer of planned grasps."""
+    features, trials, successes, objects = training
+    keep = ~np.isin(objects, query.exclude)
+    model = SuccessModel.fit(features[keep], trials[keep], successes[keep])
+    com, mass = mass_properties(query.mesh)
+
+    def score(pose: np.ndarray, robust: np.ndarray, grasps) -> np.ndarray:
+        return model.predict(
+            shake_features(pose, GRIPPER.centre_depth, GRIPPER.max_opening, robust, grasps.quality,
+                           grasps.width, com, mass)
+        )  # fmt: skip
+
+    return (lambda found: score(found.pose, found.robust_quality, found.grasps)), score
 
 
 def pooled(outcomes: list[np.ndarray]) -> tuple[float, float, float, int, int]:
@@ -392,9 +443,11 @@ def main() -> int:
         f"(default {MIN_GRASPS_PER_PART}, the service's; 0 ranks the whole transfer by its score alone)",
     )  # fmt: skip
     p.add_argument(
-        "--prior", choices=["robust", "pooled"], default="robust",
+        "--prior", choices=["robust", "pooled", "learned"], default="robust",
         help="prior mean of predicted success: each grasp's robust quality on the query (the service's), "
-        "or the pooled success rate of the database's stored trials (empirical Bayes)",
+        "the pooled success rate of the database's stored trials (empirical Bayes), or a "
+        "gtp.knowledge.SuccessModel fitted to the stored trials of every object the query does not exclude "
+        "(adds a fourth set: the model's top of 2N planned grasps)",
     )  # fmt: skip
     p.add_argument("--no-timing", action="store_true", help="skip the time to verified grasps")
     p.add_argument(
@@ -448,7 +501,7 @@ def experiment(
     service, queries: list[Query], test: ShakeTest, top: int, fresh_trials: int, per_part: int,
     prior: str = "robust",
 ) -> None:  # fmt: skip
-    names = ("predicted", "quality", "planned")
+    names = ("predicted", "quality", "planned") + (("planned, model",) if prior == "learned" else ())
     rows, outcomes = [], {n: [] for n in names}
     best_other, top_other, seconds, runs, seen = [], [], 0.0, 0, {}
     per_object = stored_counts(service)
@@ -456,8 +509,13 @@ def experiment(
     prior_mean = pooled_rate(per_object) if prior == "pooled" else None
     if prior_mean is not None:
         print(f"prior mean of predicted success: the stored trials' pooled success rate {prior_mean:.3f}")
+    training = stored_features(service) if prior == "learned" else None
+    if training is not None:
+        print(f"prior mean of predicted success: a SuccessModel of {len(training[0])} stored grasps' trials, "
+              "fitted per query without the objects it excludes")  # fmt: skip
     for i, query in enumerate(queries):
-        sets = top_sets(service, query, top, i, per_part, prior_mean)
+        query_prior, model = learned_prior(training, query) if training is not None else (prior_mean, None)
+        sets = top_sets(service, query, top, i, per_part, query_prior, model)
         fresh = Fresh(query, test, fresh_trials)
         for name in names:
             outcome = fresh(sets[name].pose)
@@ -477,17 +535,15 @@ def experiment(
             [query.name, query.category, *(f"{query.rates[n]:.2f} ({len(sets[n].pose)})" for n in names),
              str(shared), f"{tried:.2f}", str(categories[0] if categories else "-")]
         )  # fmt: skip
-    table(
-        rows,
-        ["query", "category", "by predicted", "by quality", "planned", "shared", "tried src", "best from"],
-    )
+    columns = ["by predicted", "by quality", "planned", "planned, model"][: len(names)]
+    table(rows, ["query", "category", *columns, "shared", "tried src", "best from"])
     summary = {n: pooled(v) for n, v in outcomes.items()}
     for n, (rate, se_trial, se_grasp, trials, grasps) in summary.items():
         print(
             f"pooled {n:9s} {rate:.3f} +- {se_grasp:.3f} by grasp (+- {se_trial:.3f} by trial; "
             f"{grasps} grasps, {trials} trials)"
         )
-    for other in ("quality", "planned"):
+    for other in names[1:]:
         diff = summary["predicted"][0] - summary[other][0]
         se = float(np.hypot(summary["predicted"][2], summary[other][2]))
         wins = sum(q.rates["predicted"] > q.rates[other] for q in queries)

@@ -110,16 +110,103 @@ def predicted_success(
     source_trials: np.ndarray,
     source_successes: np.ndarray,
     weight: np.ndarray,
-    prior: float | None = None,
+    prior: float | np.ndarray | None = None,
 ) -> np.ndarray:
     """(k,) float in (0, 1): success predicted for grasps on the query (module docstring).
 
     robust_quality_query : (k,) float robust quality of each grasp as posed on the query
     source_trials, source_successes : (k,) int outcomes of each grasp's source (0 for planned grasps)
     weight               : (k,) float fidelity weight (fidelity_weight)
-    prior                : the prior mean for every grasp in place of its robust quality (for example
-                           the stored grasps' pooled success rate), or None
+    prior                : the prior mean in place of robust quality: one for every grasp (for example
+                           the stored grasps' pooled success rate) or (k,) one per grasp (for example a
+                           SuccessModel's), or None
     """
     m = robust_quality_query if prior is None else prior  # a scalar prior broadcasts over the grasps
     alpha, beta = success_posterior(source_trials, source_successes, m, weight)
     return alpha / (alpha + beta)
+
+
+# ---- a success model learned from stored trials ----------------------------------------------------
+# What a grasp's features are, in this order (shake_features): the pose's robust quality and quality on
+# its object, the lever arms (m) of the object's centre of mass about the grasp centre along the
+# gripper's closing axis x, its y and its approach z (a top-down pick hangs the object along z and the
+# shake turns it about x), the object's mass (kg) and the grasp's width over the gripper's opening.
+SHAKE_FEATURES = ("robust_quality", "quality", "lever_x", "lever_y", "lever_z", "mass", "width_ratio")
+MODEL_L2 = 1.0  # ridge on the standardised weights: about one trial's worth per weight
+
+
+def shake_features(
+    poses: np.ndarray,
+    centre_depth: float,
+    max_opening: float,
+    robust_quality: np.ndarray,
+    quality: np.ndarray,
+    width: np.ndarray,
+    com: np.ndarray,
+    mass: float,
+) -> np.ndarray:
+    """(k, len(SHAKE_FEATURES)) float features of k posed grasps on one object.
+
+    poses : (k, 4, 4) mesh_from_gripper; com : (3,) the object's centre of mass in the mesh frame and
+    mass its mass (gtp.simulation.mass_properties); robust_quality, quality, width : (k,) float.
+    """
+    poses = np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)
+    centres = poses[:, :3, 3] + centre_depth * poses[:, :3, 2]
+    offset = np.asarray(com, dtype=np.float64)[None] - centres
+    levers = np.abs(np.einsum("kji,kj->ki", poses[:, :3, :3], offset))  # (k, 3) along x, y, z
+    k = len(poses)
+    return np.column_stack(
+        [
+            np.nan_to_num(np.asarray(robust_quality, dtype=np.float64), nan=FALLBACK_PRIOR_MEAN),
+            np.asarray(quality, dtype=np.float64),
+            levers,
+            np.full(k, float(mass)),
+            np.asarray(width, dtype=np.float64) / max(max_opening, 1e-9),
+        ]
+    )
+
+
+class SuccessModel:
+    """Logistic regression of a grasp's success on its features (shake_features), fitted to trial counts.
+
+    Binomial log-likelihood of the stored (trials, successes) plus MODEL_L2 / 2 times the squared weights
+    of the standardised features (not the intercept), maximised by Newton's method (IRLS) from zero:
+    deterministic, and a unique optimum since the penalty makes the problem strictly concave.
+    """
+
+    def __init__(self, mean: np.ndarray, scale: np.ndarray, weights: np.ndarray):
+        self.mean, self.scale, self.weights = mean, scale, weights
+
+    @classmethod
+    def fit(
+        cls, features: np.ndarray, trials: np.ndarray, successes: np.ndarray, l2: float = MODEL_L2
+    ) -> SuccessModel:
+        x = np.asarray(features, dtype=np.float64)
+        n = np.asarray(trials, dtype=np.float64)
+        s = np.asarray(successes, dtype=np.float64)
+        tried = n > 0
+        x, n, s = x[tried], n[tried], s[tried]
+        if len(x) == 0:
+            raise ValueError("no grasp with a trial to fit a success model to")
+        mean = x.mean(axis=0)
+        scale = np.where(x.std(axis=0) > 1e-12, x.std(axis=0), 1.0)
+        design = np.column_stack([np.ones(len(x)), (x - mean) / scale])
+        penalty = np.full(design.shape[1], float(l2))
+        penalty[0] = 0.0
+        w = np.zeros(design.shape[1])
+        for _ in range(100):
+            p = 1.0 / (1.0 + np.exp(-(design @ w)))
+            gradient = design.T @ (s - n * p) - penalty * w
+            hessian = (
+                (design * (n * p * (1.0 - p))[:, None]).T @ design + np.diag(penalty) + 1e-9 * np.eye(len(w))
+            )
+            step = np.linalg.solve(hessian, gradient)
+            w = w + step
+            if np.max(np.abs(step)) < 1e-10:
+                break
+        return cls(mean, scale, w)
+
+    def predict(self, features: np.ndarray) -> np.ndarray:
+        """(k,) float in (0, 1): the modelled success probability of k grasps' features."""
+        x = (np.asarray(features, dtype=np.float64).reshape(-1, len(self.mean)) - self.mean) / self.scale
+        return 1.0 / (1.0 + np.exp(-(self.weights[0] + x @ self.weights[1:])))

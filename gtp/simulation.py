@@ -338,6 +338,12 @@ def _mass_properties(mesh: trimesh.Trimesh, density: float) -> _Body:
     return _Body(float(solid.mass), np.asarray(solid.center_mass), quat, np.maximum(moments, 1e-12))
 
 
+def mass_properties(mesh: trimesh.Trimesh, density: float = 1000.0) -> tuple[np.ndarray, float]:
+    """(3,) centre of mass (mesh frame) and mass (kg) of the object as the shake test weighs it."""
+    body = _mass_properties(mesh, density)
+    return np.asarray(body.com, dtype=np.float64), body.mass
+
+
 def _pose_parts(transform: np.ndarray) -> tuple[list[float], list[float]]:
     """Position and xyzw quaternion of a (4, 4) rigid transform."""
     return transform[:3, 3].tolist(), Rotation.from_matrix(transform[:3, :3]).as_quat().tolist()

@@ -16,7 +16,7 @@ tagged 'avoid'. With a `task`, only grasps carrying that tag are returned and no
 from __future__ import annotations
 
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
@@ -163,6 +163,12 @@ _PER_GRASP_ARRAYS = (
 )  # fmt: skip
 
 
+# The prior mean of predicted success (transfer_mesh's `prior`): one value for every grasp, a function of
+# the posed grasps giving each one's (for example a gtp.knowledge.SuccessModel of their features), or None
+# for each grasp's robust quality on the query.
+Prior = float | Callable[[TransferredGrasps], np.ndarray] | None
+
+
 @dataclass(frozen=True, kw_only=True)
 class TransferOutcome(TransferredGrasps):
     """Grasps for a query mesh, carried over from stored parts or planned where transfer fell short.
@@ -241,7 +247,7 @@ def transfer_mesh(
     min_grasps_per_part: int = MIN_GRASPS_PER_PART,
     rank_by: str | None = None,
     task: str | None = None,
-    prior: float | None = None,
+    prior: Prior = None,
 ) -> TransferOutcome:
     """Grasps for the mesh from the stored parts most similar to each of its parts, posed for the gripper.
 
@@ -253,7 +259,8 @@ def transfer_mesh(
     gripper: Gripper, preset name or JSON text (default robotiq-2f85); gripper_width overrides its opening.
     rank_by: one of RANK_BY, or None for predicted_success once sources have outcomes, else quality.
     task: keep only grasps carrying this tag, and plan no top-up (module docstring).
-    prior: the prior mean of predicted_success for every grasp, or None for its robust quality.
+    prior: the prior mean of predicted_success for every grasp, or a function of the posed grasps
+    giving each one's, or None for each grasp's robust quality.
     """
     if method not in METHODS:
         raise InvalidInput(f"method {method!r} is not known; use one of {', '.join(METHODS)}")
@@ -311,7 +318,7 @@ def _choose(
     task: str | None,
     max_grasps: int,
     per_part: int,
-    prior: float | None = None,
+    prior: Prior = None,
 ) -> tuple[TransferredGrasps, str]:
     """The grasps to return, with their predicted success, and what ordered them: rank_by, or when None
     predicted_success if any carried grasp's source has outcomes, else quality. A task keeps only the
@@ -324,12 +331,13 @@ def _choose(
     return _select(found, max_grasps, per_part, _score(found, rank_by)), rank_by
 
 
-def _with_prediction(found: TransferredGrasps, prior: float | None = None) -> TransferredGrasps:
+def _with_prediction(found: TransferredGrasps, prior: Prior = None) -> TransferredGrasps:
     """The posed grasps with their predicted success (gtp.knowledge): 'adapted' and planned grasps get
-    fidelity weight 0, so their prediction rests on their robust quality on the query alone."""
+    fidelity weight 0, so their prediction rests on their prior (robust quality on the query) alone."""
     weight = fidelity_weight(found.turn_deg, found.shift_m, found.origin == TRANSFERRED)
+    mean = prior(found) if callable(prior) else prior
     predicted = predicted_success(
-        found.robust_quality, found.source_trials, found.source_successes, weight, prior
+        found.robust_quality, found.source_trials, found.source_successes, weight, mean
     )
     return replace(found, predicted_success=predicted)
 

@@ -11,8 +11,11 @@ from gtp.knowledge import (
     FALLBACK_PRIOR_MEAN,
     PRIOR_MEAN_LIMITS,
     PRIOR_STRENGTH,
+    SHAKE_FEATURES,
+    SuccessModel,
     fidelity_weight,
     predicted_success,
+    shake_features,
     success_estimate,
     success_posterior,
 )
@@ -101,3 +104,32 @@ def test_a_given_prior_replaces_robust_quality_so_evidence_outranks_its_absence(
     assert pooled[0] == pytest.approx(0.58)
     assert pooled[1] == pytest.approx((PRIOR_STRENGTH * 0.58 + 0.6 * 18) / (PRIOR_STRENGTH + 0.6 * 20))
     assert pooled[1] > pooled[0]
+
+
+def test_a_success_model_recovers_which_feature_matters_and_is_deterministic() -> None:
+    rng = np.random.default_rng(0)
+    features = rng.normal(size=(400, 3))
+    truth = 1.0 / (1.0 + np.exp(-(0.3 - 2.0 * features[:, 1])))  # only the second feature matters
+    trials = np.full(400, 20)
+    successes = rng.binomial(trials, truth)
+    model = SuccessModel.fit(features, trials, successes)
+    again = SuccessModel.fit(features, trials, successes)
+    assert np.array_equal(model.weights, again.weights)
+    assert model.weights[2] < -1.0 and abs(model.weights[1]) < 0.3 and abs(model.weights[3]) < 0.3
+    assert np.corrcoef(model.predict(features), truth)[0, 1] > 0.97
+    untried = SuccessModel.fit(features, np.r_[trials[:-1], 0], successes)  # a grasp never tried counts not
+    assert np.allclose(untried.predict(features), model.predict(features), atol=0.02)
+    with pytest.raises(ValueError, match="no grasp with a trial"):
+        SuccessModel.fit(features, np.zeros(400), np.zeros(400))
+
+
+def test_shake_features_measure_the_centre_of_mass_about_the_grasp_centre() -> None:
+    pose = np.eye(4)
+    pose[:3, 3] = [0.0, 0.0, -0.1]  # the grasp centre, 0.1 along the approach z, sits at the origin
+    com = np.array([0.01, -0.02, 0.05])
+    features = shake_features(pose[None], 0.1, 0.085, np.array([np.nan]), np.array([0.9]),
+                              np.array([0.0425]), com, 0.4)  # fmt: skip
+    row = dict(zip(SHAKE_FEATURES, features[0], strict=True))
+    assert row["robust_quality"] == FALLBACK_PRIOR_MEAN and row["quality"] == 0.9
+    assert np.allclose([row["lever_x"], row["lever_y"], row["lever_z"]], [0.01, 0.02, 0.05])
+    assert row["mass"] == 0.4 and row["width_ratio"] == pytest.approx(0.5)
