@@ -48,12 +48,11 @@ from _common import header, load_line, meshes_present, parser, skip, table
 
 from gtp.catalog import demo_catalog
 from gtp.gripper import ROBOTIQ_2F85
-from gtp.knowledge import SuccessModel, shake_features
 from gtp.poses import CollisionChecker
 from gtp.rays import RayCaster
 from gtp.robot_grasps import plan_robot_grasps
 from gtp.robust import RobustModel
-from gtp.simulation import ShakeTest, mass_properties, simulate_grasps
+from gtp.simulation import ShakeTest, simulate_grasps
 from service.transfer import MIN_GRASPS_PER_PART
 
 MU = 0.5
@@ -176,11 +175,16 @@ def siblings(count: int) -> list[tuple[str, str, object]]:
 
 
 def build_database(
-    path: Path, grasps_per_part: int, test: ShakeTest, trials: int, sibling_count: int = 0
+    path: Path,
+    grasps_per_part: int,
+    test: ShakeTest,
+    trials: int,
+    sibling_count: int = 0,
+    prior: str = "robust_quality",
 ):  # -> (Service, ids)
     """The demo catalog (and sibling_count stretched copies of each object) stored in the SQLite file at
     path with `trials` shake tests per grasp; an existing file is reused when its sidecar says it was built
-    with the same settings. (Service, {name: id})."""
+    with the same settings. (Service, {name: id}); the service's GTP_PRIOR is `prior`."""
     import json
 
     from service.settings import Settings
@@ -197,7 +201,9 @@ def build_database(
         raise SystemExit(f"{path} was built with other settings than {built_with}; give another --database")
     url = f"sqlite:///{path}"
     upgrade(url)
-    service = Service.from_settings(Settings(database_url=url, grasps_per_part=grasps_per_part))
+    service = Service.from_settings(
+        Settings(database_url=url, grasps_per_part=grasps_per_part, prior=prior)  # type: ignore[arg-type]
+    )
     start = time.perf_counter()
     stored = load_demo(service, GRIPPER.name)
     ids = {obj.name: item.row.id for item, obj in zip(stored, demo_catalog(), strict=True)}
@@ -321,51 +327,19 @@ def top_sets(
         more = plan_robot_grasps(
             query.mesh, 2 * top, GRIPPER, MU, rng=np.random.default_rng(300 + seed)
         ).grasps
-        order = np.argsort(-model(more.pose, more.robust_quality, more.grasps), kind="stable")[:top]
+        order = np.argsort(-model(more), kind="stable")[:top]
         sets["planned, model"] = more.take(order)
     return sets
 
 
-def stored_features(service) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Every posed stored grasp's gtp.knowledge.shake_features on its own object's kept mesh, with its
-    (trials, successes) and its object id: (g, F), (g,), (g,), (g,)."""
-    import trimesh
+def model_score(service, query: Query):  # -> a scorer of posed grasps, or None
+    """The service's success model of the stored trials of every object the query does not exclude
+    (service.success_model, what transfer_mesh's learned prior uses), as a scorer of posed grasps."""
+    from service.success_model import query_prior
 
-    from service.store import repositories
-
-    rows: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
     with service.db.read() as session:
-        for row in repositories.list_objects(session, limit=1_000_000, offset=0):
-            vertices, faces = repositories.object_mesh(session, row.id)
-            com, mass = mass_properties(trimesh.Trimesh(vertices, faces, process=False))
-            grasps = repositories.object_grasps(session, row.id)
-            counts = repositories.outcome_counts(session, grasps.ids.tolist())
-            posed = ~np.isnan(grasps.pose).any(axis=(1, 2))
-            g = grasps.grasps
-            features = shake_features(
-                grasps.pose[posed], GRIPPER.centre_depth, GRIPPER.max_opening, grasps.robust_quality[posed],
-                g.quality[posed], g.width[posed], com, mass,
-            )  # fmt: skip
-            tried = np.array([counts.get(int(i), (0, 0)) for i in grasps.ids[posed]], dtype=np.int64)
-            rows.append((features, tried[:, 0], tried[:, 1], np.full(len(tried), row.id)))
-    return tuple(np.concatenate(column) for column in zip(*rows, strict=True))  # type: ignore[return-value]
-
-
-def learned_prior(training, query: Query):  # -> (prior for transfer_mesh, model of pose, rq, grasps)
-    """A SuccessModel fitted to the stored trials of every object the query does not exclude, as a prior
-    of transfer_mesh (a function of the posed grasps) and as a scorer of planned grasps."""
-    features, trials, successes, objects = training
-    keep = ~np.isin(objects, query.exclude)
-    model = SuccessModel.fit(features[keep], trials[keep], successes[keep])
-    com, mass = mass_properties(query.mesh)
-
-    def score(pose: np.ndarray, robust: np.ndarray, grasps) -> np.ndarray:
-        return model.predict(
-            shake_features(pose, GRIPPER.centre_depth, GRIPPER.max_opening, robust, grasps.quality,
-                           grasps.width, com, mass)
-        )  # fmt: skip
-
-    return (lambda found: score(found.pose, found.robust_quality, found.grasps)), score
+        model = service.models.model(session, query.exclude)
+    return None if model is None else query_prior(model, query.mesh, GRIPPER)
 
 
 def pooled(outcomes: list[np.ndarray]) -> tuple[float, float, float, int, int]:
@@ -447,7 +421,7 @@ def main() -> int:
         help="prior mean of predicted success: each grasp's robust quality on the query (the service's), "
         "the pooled success rate of the database's stored trials (empirical Bayes), or a "
         "gtp.knowledge.SuccessModel fitted to the stored trials of every object the query does not exclude "
-        "(adds a fourth set: the model's top of 2N planned grasps)",
+        "(the service's GTP_PRIOR=learned; adds a fourth set: the model's top of 2N planned grasps)",
     )  # fmt: skip
     p.add_argument("--no-timing", action="store_true", help="skip the time to verified grasps")
     p.add_argument(
@@ -474,7 +448,10 @@ def main() -> int:
     )
     with tempfile.TemporaryDirectory() as folder:
         path = args.database or Path(folder) / "knowledge.db"
-        service, ids = build_database(path, args.grasps_per_part, test, args.trials_per_grasp, args.siblings)
+        service, ids = build_database(
+            path, args.grasps_per_part, test, args.trials_per_grasp, args.siblings,
+            "learned" if args.prior == "learned" else "robust_quality",
+        )  # fmt: skip
         try:
             if args.own:
                 print("\n== own grasps, no transfer (in-sample)")
@@ -509,13 +486,12 @@ def experiment(
     prior_mean = pooled_rate(per_object) if prior == "pooled" else None
     if prior_mean is not None:
         print(f"prior mean of predicted success: the stored trials' pooled success rate {prior_mean:.3f}")
-    training = stored_features(service) if prior == "learned" else None
-    if training is not None:
-        print(f"prior mean of predicted success: a SuccessModel of {len(training[0])} stored grasps' trials, "
-              "fitted per query without the objects it excludes")  # fmt: skip
+    if prior == "learned":
+        print("prior mean of predicted success: the service's success model of the stored trials "
+              "(GTP_PRIOR=learned), fitted per query without the objects it excludes")  # fmt: skip
     for i, query in enumerate(queries):
-        query_prior, model = learned_prior(training, query) if training is not None else (prior_mean, None)
-        sets = top_sets(service, query, top, i, per_part, query_prior, model)
+        model = model_score(service, query) if prior == "learned" else None
+        sets = top_sets(service, query, top, i, per_part, prior_mean, model)
         fresh = Fresh(query, test, fresh_trials)
         for name in names:
             outcome = fresh(sets[name].pose)

@@ -170,7 +170,8 @@ class SuccessModel:
     """Logistic regression of a grasp's success on its features (shake_features), fitted to trial counts.
 
     Binomial log-likelihood of the stored (trials, successes) plus MODEL_L2 / 2 times the squared weights
-    of the standardised features (not the intercept), maximised by Newton's method (IRLS) from zero:
+    of the standardised features (a thousandth of it for the intercept, which keeps it finite when every
+    trial failed or every one held), maximised by Newton's method (IRLS) from zero:
     deterministic, and a unique optimum since the penalty makes the problem strictly concave.
     """
 
@@ -192,7 +193,7 @@ class SuccessModel:
         scale = np.where(x.std(axis=0) > 1e-12, x.std(axis=0), 1.0)
         design = np.column_stack([np.ones(len(x)), (x - mean) / scale])
         penalty = np.full(design.shape[1], float(l2))
-        penalty[0] = 0.0
+        penalty[0] = 1e-3 * float(l2)  # barely there: only keeps the intercept finite when all fail or pass
         w = np.zeros(design.shape[1])
         for _ in range(100):
             p = 1.0 / (1.0 + np.exp(-(design @ w)))

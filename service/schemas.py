@@ -344,6 +344,11 @@ class TransferStats(PlanStats):
         None,
         description="v2: what ordered the grasps (predicted_success by default once sources have outcomes)",
     )
+    prior: str | None = Field(
+        None,
+        description="v2: the prior mean of predicted_success: 'learned' (the success model the stored trials "
+        "teach, GTP_PRIOR) or 'robust_quality'",
+    )
     source_categories: dict[str, int] = Field(
         default_factory=dict,
         description="v2: returned carried-over grasps per source object category ('' for none)",

@@ -76,6 +76,12 @@ class Settings(BaseSettings):
     health_timeout_s: float = Field(
         2.0, gt=0, description="Longest /health waits for the database before it answers degraded"
     )
+    prior: Literal["learned", "robust_quality"] = Field(
+        "learned",
+        description="Prior mean of a transferred grasp's predicted success: 'learned', the success model the "
+        "stored trials teach (service.success_model; robust quality until 50 tried grasps on 2 objects), or "
+        "'robust_quality', each grasp's robust quality on the query",
+    )
     simulate: bool = Field(
         False,
         description="Storing an object (POST /parts, gtp demo, gtp ingest) also shake-tests its new grasps "

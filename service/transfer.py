@@ -41,6 +41,7 @@ from service.errors import InvalidInput
 from service.grippers import resolve_gripper
 from service.store import repositories
 from service.store.repositories import SourcePart
+from service.success_model import query_prior
 from service.usecases import Service
 
 # Every query part gets at least this many valid grasps, and a response at least
@@ -178,6 +179,8 @@ class TransferOutcome(TransferredGrasps):
     segmentation    : the query's parts
     matches         : per query part, its ranked stored parts
     rank_by         : what ordered the grasps
+    prior           : the prior mean of predicted success: 'learned' (service.success_model),
+                      'robust_quality' or 'given' (transfer_mesh's prior)
     attempted       : stored grasps carried over; valid: those that came out valid with a collision-free
                       pose whose jaws land on them; faithful: those valid within the fidelity limits
     collision_rejected : landed grasps with no collision-free pose on the query; jaw_rejected: those
@@ -193,6 +196,7 @@ class TransferOutcome(TransferredGrasps):
     jaw_rejected: int
     timing_ms: dict[str, float] = field(default_factory=dict)
     rank_by: str = "quality"
+    prior: str = "robust_quality"
 
     @property
     def transferred(self) -> np.ndarray:
@@ -301,6 +305,7 @@ def transfer_mesh(
             hand, mu, seed,
         )  # fmt: skip
     clock.lap("plan")
+    prior, prior_name = _prior(service, mesh, hand, excluded, prior)
     found, rank_by = _choose(carried, planned, rank_by, task, max_grasps, min_grasps_per_part, prior)
     valid = len(carried.grasps)
     faithful = int(np.sum(carried.origin == TRANSFERRED))
@@ -308,7 +313,24 @@ def transfer_mesh(
         **{f.name: getattr(found, f.name) for f in fields(TransferredGrasps)},
         segmentation=segmentation, matches=matches, attempted=attempted, valid=valid, faithful=faithful,
         collision_rejected=rejected[0], jaw_rejected=rejected[1], timing_ms=clock.total(), rank_by=rank_by,
+        prior=prior_name,
     )  # fmt: skip
+
+
+def _prior(
+    service: Service, mesh: trimesh.Trimesh, hand: Gripper, excluded: set[int], prior: Prior
+) -> tuple[Prior, str]:
+    """The prior of predicted success and its name: the caller's, else with GTP_PRIOR=learned the
+    success model of the stored trials of the objects not excluded (once there is one), else None
+    (robust quality)."""
+    if prior is not None:
+        return prior, "given"
+    if service.settings.prior == "learned":
+        with service.db.read() as session:
+            model = service.models.model(session, excluded)
+        if model is not None:
+            return query_prior(model, mesh, hand), "learned"
+    return None, "robust_quality"
 
 
 def _choose(

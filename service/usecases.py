@@ -32,6 +32,7 @@ from service.problems import as_service_error
 from service.settings import Settings
 from service.store import Database, repositories
 from service.store.models import ObjectRow, PartRow
+from service.success_model import ModelCache
 
 if TYPE_CHECKING:
     from gtp.gripper import Gripper
@@ -57,6 +58,7 @@ class Service:
     index: PartIndex
     in_flight: SingleFlight = field(default_factory=SingleFlight)  # sha256s being stored right now
     meshes: MeshCache = field(default_factory=lambda: MeshCache(0))  # prepared query meshes
+    models: ModelCache = field(default_factory=ModelCache)  # success models of the stored trials
 
     @classmethod
     def from_settings(cls, settings: Settings | None = None) -> Service:

@@ -236,6 +236,7 @@ def transfer_view(outcome: TransferOutcome, watertight: bool) -> dict[str, Any]:
         "timing_ms": outcome.timing_ms,
         **_category_stats(grasps),
         "rank_by": outcome.rank_by,
+        "prior": outcome.prior,
     }
     return {"parts": parts, "grasps": grasps, "stats": stats, "watertight": watertight}
 

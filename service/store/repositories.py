@@ -590,6 +590,70 @@ def _outcomes_in_blocks(session: Session, blocks: Sequence[Any]) -> dict[int, tu
     return counts
 
 
+@dataclass(frozen=True)
+class TriedGrasps:
+    """The stored grasps of one object and gripper that have outcomes, with them: (k,) ids, k Grasps,
+    (k, 4, 4) poses, (k,) robust quality and (k,) trials and successes."""
+
+    object_id: int
+    gripper: Any  # gtp.gripper.Gripper
+    ids: np.ndarray
+    grasps: Grasps
+    pose: np.ndarray
+    robust_quality: np.ndarray
+    trials: np.ndarray
+    successes: np.ndarray
+
+
+def knowledge_version(session: Session) -> tuple[int, int]:
+    """(largest outcome id, largest object id): changes when an outcome or an object is added."""
+    outcome = session.scalar(sa.select(sa.func.max(OutcomeRow.id))) or 0
+    obj = session.scalar(sa.select(sa.func.max(ObjectRow.id))) or 0
+    return int(outcome), int(obj)
+
+
+def tried_grasps(session: Session) -> list[TriedGrasps]:
+    """Every posed stored grasp with outcomes, by object and gripper (grasps without a pose or gripper,
+    stored before v2, are left out)."""
+    tried = sa.exists().where(
+        OutcomeRow.grasp_id.between(
+            GraspBlockRow.first_grasp_id, GraspBlockRow.first_grasp_id + GraspBlockRow.n_grasps - 1
+        )
+    )
+    blocks = session.execute(
+        sa.select(GraspBlockRow.first_grasp_id, GraspBlockRow.n_grasps, GraspBlockRow.own_gripper,
+                  GraspBlockRow.data, PartRow.gripper, PartRow.object_id)
+        .join(PartRow, GraspBlockRow.part_id == PartRow.id)
+        .where(tried)
+        .order_by(PartRow.object_id, GraspBlockRow.first_grasp_id)
+    ).all()  # fmt: skip
+    counts = _outcomes_in_blocks(session, blocks)
+    groups: dict[tuple[int, str], list[tuple[np.ndarray, np.ndarray]]] = {}
+    for b in blocks:
+        label = _gripper_of(b)
+        if label is None:
+            continue
+        ids = _ids_of(b)
+        keep = np.array([int(i) in counts for i in ids.tolist()], dtype=bool)
+        groups.setdefault((int(b.object_id), label), []).append(
+            (ids[keep], packing.unpack_block(b.data)[keep])
+        )
+    out = []
+    for (object_id, label), found in groups.items():
+        ids = np.concatenate([i for i, _ in found])
+        records = np.concatenate([r for _, r in found])
+        pose = packing.poses_of(records)
+        posed = ~np.isnan(pose).any(axis=(1, 2))
+        tried_counts = np.array([counts[int(i)] for i in ids[posed]], dtype=np.int64).reshape(-1, 2)
+        out.append(
+            TriedGrasps(
+                object_id, gripper_of_label(label), ids[posed], _grasps_of(records[posed]), pose[posed],
+                packing.decimals_of(records["robust_quality"][posed]), tried_counts[:, 0], tried_counts[:, 1],
+            )
+        )  # fmt: skip
+    return out
+
+
 def grasp_exists(session: Session, grasp_id: int) -> bool:
     return _block_of(session, grasp_id) is not None
 

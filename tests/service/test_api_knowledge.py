@@ -366,3 +366,26 @@ def test_gtp_demo_tags_an_untagged_stored_demo_object_but_keeps_tags_a_user_set(
     assert not any(s.created for s in load_demo(service))  # nothing stored again
     assert part_tags("screwdriver") == tagged  # the untagged demo object got its tags back
     assert part_tags("mug") == mine  # the user's tags stand
+
+
+def test_the_stored_trials_teach_the_prior_of_predicted_success(make_client) -> None:
+    """With GTP_PRIOR=learned (the default), once 50 stored grasps on 2 objects have outcomes, a transfer's
+    predictions start from what those trials taught: here that every grasp failed."""
+    learned = make_client()
+    query = {"mesh": ("q.stl", sm.export(sm.capsule(), "stl"))}
+    stored = [store(learned, grasps_per_part=16), store(learned, sm.dumbbell(), "dumbbell", grasps_per_part=16)]
+    before = learned.post("/transfer", files=query).json()
+    assert before["stats"]["prior"] == "robust_quality"  # no trial yet: nothing to learn from
+    ids = [g for s in stored for g in grasp_ids(learned, s)]
+    assert len(ids) >= 50
+    for g in ids:
+        assert post_outcome(learned, g, False).status_code == 201
+    after = learned.post("/transfer", files=query).json()
+    plain = make_client(prior="robust_quality").post("/transfer", files=query).json()
+    assert after["stats"]["prior"] == "learned" and plain["stats"]["prior"] == "robust_quality"
+    # The same grasps, each with one failed trial of its source; only the prior differs.
+    learned_by_pose = {json.dumps(g["pose"]): g["predicted_success"] for g in after["grasps"]}
+    plain_by_pose = {json.dumps(g["pose"]): g["predicted_success"] for g in plain["grasps"]}
+    shared = learned_by_pose.keys() & plain_by_pose.keys()
+    assert len(shared) >= 10
+    assert all(learned_by_pose[p] < 0.2 < plain_by_pose[p] for p in shared)
