@@ -41,7 +41,16 @@ against 0.557 over 21 queries), but mostly as which objects are easy (+0.07 with
 the query still does better (0.620). Neither 20 stored trials per grasp instead of 5, nor ranking a
 whole transfer without the per-part reservation, nor the stored trials' pooled success rate as the prior
 mean (the `prior` argument) in place of robust quality made the ranking win (bench/README.md: level with
-planning at best). What would carry knowledge across objects is an open question.
+planning at best).
+
+What does carry: how success depends on the pose about the object. SuccessModel, a ridge logistic
+regression of stored trials on shake_features (where the centre of mass sits from the grasp centre along
+the gripper's axes, the object's mass, width over opening, robust quality, quality), fitted without the
+query's object, ranks another object's grasps at Spearman +0.35 with their stored rates. As the prior
+mean of the prediction (the service's GTP_PRIOR=learned, service.success_model) it lifts the held-out
+top-20 by predicted success from 0.607 to 0.641 (planned by robust quality 0.624: level within noise;
+leave-one-out it stays behind, 0.544 against 0.577), and ranking planned grasps by it beats robust
+quality by +0.04 to +0.05 on both sets (bench/README.md).
 """
 
 from __future__ import annotations

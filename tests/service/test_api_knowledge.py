@@ -373,7 +373,10 @@ def test_the_stored_trials_teach_the_prior_of_predicted_success(make_client) -> 
     predictions start from what those trials taught: here that every grasp failed."""
     learned = make_client()
     query = {"mesh": ("q.stl", sm.export(sm.capsule(), "stl"))}
-    stored = [store(learned, grasps_per_part=16), store(learned, sm.dumbbell(), "dumbbell", grasps_per_part=16)]
+    stored = [
+        store(learned, grasps_per_part=16),
+        store(learned, sm.dumbbell(), "dumbbell", grasps_per_part=16),
+    ]
     before = learned.post("/transfer", files=query).json()
     assert before["stats"]["prior"] == "robust_quality"  # no trial yet: nothing to learn from
     ids = [g for s in stored for g in grasp_ids(learned, s)]
