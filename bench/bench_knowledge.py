@@ -42,12 +42,14 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 from _common import header, load_line, meshes_present, parser, skip, table
 
 from gtp.catalog import demo_catalog
 from gtp.gripper import ROBOTIQ_2F85
+from gtp.knowledge import predicted_success
 from gtp.poses import CollisionChecker
 from gtp.rays import RayCaster
 from gtp.robot_grasps import plan_robot_grasps
@@ -329,6 +331,15 @@ def top_sets(
         ).grasps
         order = np.argsort(-model(more), kind="stable")[:top]
         sets["planned, model"] = more.take(order)
+        # Transfer and planning pooled: the transfer's 5N best by predicted success and the same 2N
+        # planned grasps (predicted: the model alone, as a planned grasp's is in a transfer), N best.
+        pool = transfer_mesh(service, query.mesh, rank_by="predicted_success", prior=prior,
+                             **{**common, "max_grasps": 5 * top})  # fmt: skip
+        none = np.zeros(len(more))
+        planned_predicted = predicted_success(more.robust_quality, none, none, none, model(more))
+        predicted = np.concatenate([pool.predicted_success, planned_predicted])
+        order = np.argsort(-predicted, kind="stable")[:top]
+        sets["transfer + planned"] = SimpleNamespace(pose=np.concatenate([pool.pose, more.pose])[order])
     return sets
 
 
@@ -421,7 +432,8 @@ def main() -> int:
         help="prior mean of predicted success: each grasp's robust quality on the query (the service's), "
         "the pooled success rate of the database's stored trials (empirical Bayes), or a "
         "gtp.knowledge.SuccessModel fitted to the stored trials of every object the query does not exclude "
-        "(the service's GTP_PRIOR=learned; adds a fourth set: the model's top of 2N planned grasps)",
+        "(the service's GTP_PRIOR=learned; adds two sets: the model's top of 2N planned grasps, and the "
+        "top of the transfer's 5N and those 2N by predicted success)",
     )  # fmt: skip
     p.add_argument("--no-timing", action="store_true", help="skip the time to verified grasps")
     p.add_argument(
@@ -478,7 +490,8 @@ def experiment(
     service, queries: list[Query], test: ShakeTest, top: int, fresh_trials: int, per_part: int,
     prior: str = "robust",
 ) -> None:  # fmt: skip
-    names = ("predicted", "quality", "planned") + (("planned, model",) if prior == "learned" else ())
+    learned = ("planned, model", "transfer + planned") if prior == "learned" else ()
+    names = ("predicted", "quality", "planned", *learned)
     rows, outcomes = [], {n: [] for n in names}
     best_other, top_other, seconds, runs, seen = [], [], 0.0, 0, {}
     per_object = stored_counts(service)
@@ -511,7 +524,7 @@ def experiment(
             [query.name, query.category, *(f"{query.rates[n]:.2f} ({len(sets[n].pose)})" for n in names),
              str(shared), f"{tried:.2f}", str(categories[0] if categories else "-")]
         )  # fmt: skip
-    columns = ["by predicted", "by quality", "planned", "planned, model"][: len(names)]
+    columns = ["by predicted", "by quality", "planned", *learned]
     table(rows, ["query", "category", *columns, "shared", "tried src", "best from"])
     summary = {n: pooled(v) for n, v in outcomes.items()}
     for n, (rate, se_trial, se_grasp, trials, grasps) in summary.items():
