@@ -322,9 +322,10 @@ class TransferGraspOut(GraspOut):
     )
     predicted_success: float | None = Field(
         None,
-        description="v2: predicted probability the grasp holds, in [0, 1]: its robust quality on the query "
-        "as a Beta prior of strength 2, updated by the source's outcomes weighted by fidelity (1 when it "
-        "landed exactly as mapped, 0 at 10 degrees or 1 cm, 0 for adapted and planned grasps)",
+        description="v2: predicted probability the grasp holds, in [0, 1]: a Beta prior of strength 2 whose "
+        "mean is the success model the stored trials teach (stats.prior 'learned') or the grasp's robust "
+        "quality on the query ('robust_quality'), updated by the source's outcomes weighted by fidelity "
+        "(1 when it landed exactly as mapped, 0 at 10 degrees or 1 cm, 0 for adapted and planned grasps)",
     )
     tags: list[str] = Field(
         default_factory=list,
