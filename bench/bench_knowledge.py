@@ -429,7 +429,8 @@ def main() -> int:
     )  # fmt: skip
     p.add_argument(
         "--prior", choices=["robust", "pooled", "learned"], default="robust",
-        help="prior mean of predicted success: each grasp's robust quality on the query (the service's), "
+        help="prior mean of predicted success: each grasp's robust quality on the query "
+        "(GTP_PRIOR=robust_quality), "
         "the pooled success rate of the database's stored trials (empirical Bayes), or a "
         "gtp.knowledge.SuccessModel fitted to the stored trials of every object the query does not exclude "
         "(the service's GTP_PRIOR=learned; adds two sets: the model's top of 2N planned grasps, and the "

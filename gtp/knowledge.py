@@ -14,7 +14,8 @@ Predicted success of a grasp returned by POST /transfer: the same posterior mean
 
     predicted  (S * m_q + f * successes) / (S + f * trials)
 
-with m_q the grasp's robust quality on the query (clipped the same way) as the prior, and the source
+with m_q the prior on the query (clipped the same way): the grasp's robust quality there, or a given
+prior (the service's default is a SuccessModel's probability, below), and the source
 grasp's outcomes counted as evidence discounted by the fidelity weight f in [0, 1]:
 
     f = clip(1 - max(turn_deg / FAITHFUL_TURN_DEG, shift_m / FAITHFUL_SHIFT_M), 0, 1)
