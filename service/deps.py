@@ -46,8 +46,12 @@ GripperField = Annotated[
     ),
 ]
 RankByField = Annotated[
-    Literal["quality", "robust_quality"],
-    Form(description="order of the returned grasps: 'quality' (v1 order) or 'robust_quality'"),
+    Literal["quality", "robust_quality", "predicted_success"],
+    Form(
+        description="order of the returned grasps: 'quality' (v1 order), 'robust_quality', or "
+        "'predicted_success': 2n grasps are planned and the n the stored trials' success model rates best "
+        "are returned (GTP_PRIOR=learned, once it has 50 tried grasps on 2 objects; robust quality before)"
+    ),
 ]
 TransferRankByField = Annotated[
     Literal["quality", "robust_quality", "predicted_success"] | None,

@@ -188,6 +188,11 @@ class PlanStats(BaseModel):
 
 
 class RobotPlanStats(PlanStats):
+    prior: str | None = Field(
+        None,
+        description="with rank_by=predicted_success: 'learned' (the stored trials' success model rated the "
+        "grasps) or 'robust_quality'",
+    )
     antipodal: int = Field(description="antipodal candidate pairs among those attempted")
     collision_rejected: int = Field(description="antipodal pairs with no collision-free approach")
     jaw_rejected: int = Field(
@@ -195,8 +200,16 @@ class RobotPlanStats(PlanStats):
     )
 
 
+class PlannedGraspOut(GraspOut):
+    predicted_success: float | None = Field(
+        None,
+        description="with rank_by=predicted_success: the probability the grasp holds by the success model "
+        "the stored trials teach (stats.prior 'learned'), else its robust quality (clipped to [0.01, 0.99])",
+    )
+
+
 class PlanOut(BaseModel):
-    grasps: list[GraspOut]
+    grasps: list[PlannedGraspOut]
     stats: RobotPlanStats
     watertight: bool
     warnings: list[str] = Field(

@@ -8,7 +8,7 @@ from __future__ import annotations
 import hashlib
 import logging
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import PurePath
 from typing import TYPE_CHECKING
 
@@ -19,6 +19,7 @@ from sqlalchemy.exc import IntegrityError
 from gtp.budget import BudgetExceeded
 from gtp.catalog import CatalogObject, demo_catalog
 from gtp.grasps import DEFAULT_MU
+from gtp.knowledge import prior_mean
 from gtp.meshfile import LoadedMesh, MeshError, UnsupportedFormat, load_mesh, normalise_format
 from gtp.robot_grasps import plan_part_robot_grasps, plan_robot_grasps
 from gtp.similarity import N_BYTES, occupancy_bits
@@ -32,7 +33,7 @@ from service.problems import as_service_error
 from service.settings import Settings
 from service.store import Database, repositories
 from service.store.models import ObjectRow, PartRow
-from service.success_model import ModelCache
+from service.success_model import ModelCache, query_prior
 
 if TYPE_CHECKING:
     from gtp.gripper import Gripper
@@ -115,6 +116,38 @@ def plan(service: Service, mesh: trimesh.Trimesh, n: int, *, gripper: Gripper, m
 
     rng = np.random.default_rng(service.settings.seed)
     return plan_robot_grasps(mesh, n, gripper, mu, rng=rng)
+
+
+@dataclass(frozen=True)
+class RatedPlan:
+    """Planned grasps rated by their predicted success, best first, and what rated them ('learned' or
+    'robust_quality'); (k,) predicted."""
+
+    result: RobotPlanResult
+    predicted: np.ndarray
+    prior: str
+
+
+def plan_rated(service: Service, mesh: trimesh.Trimesh, n: int, *, gripper: Gripper, mu: float) -> RatedPlan:
+    """The n of 2n planned grasps the stored trials' success model rates best (GTP_PRIOR=learned, once it
+    exists), else n planned grasps by robust quality; either way with each one's predicted success."""
+    model = None
+    if service.settings.prior == "learned":
+        with service.db.read() as session:
+            model = service.models.model(session)
+    if model is None:
+        result = plan(service, mesh, n, gripper=gripper, mu=mu)
+        rq = result.grasps.robust_quality
+        return _rated(result, prior_mean(rq), "robust_quality")
+    result = plan(service, mesh, 2 * n, gripper=gripper, mu=mu)
+    return _rated(result, prior_mean(query_prior(model, mesh, gripper)(result.grasps)), "learned", n)
+
+
+def _rated(result: RobotPlanResult, predicted: np.ndarray, prior: str, keep: int | None = None) -> RatedPlan:
+    """The result's grasps best predicted first (quality breaks ties), the first `keep` of them."""
+    order = np.lexsort((-result.grasps.grasps.quality, -predicted))[:keep]
+    kept = replace(result, grasps=result.grasps.take(order))
+    return RatedPlan(kept, predicted[order], prior)
 
 
 # ---- objects and parts --------------------------------------------------------------------------

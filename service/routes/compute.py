@@ -55,6 +55,9 @@ def post_grasps(
     """Robust, collision-free grasps for the gripper planned directly on the whole mesh, best first."""
     hand = resolve_gripper(gripper, gripper_width)
     _, loaded = load_upload(svc, mesh, file_format)
+    if rank_by == "predicted_success":
+        rated = usecases.plan_rated(svc, loaded.mesh, n, gripper=hand, mu=mu)
+        return {**views.plan_view(rated, loaded.watertight, rank_by), "warnings": list(loaded.warnings)}
     result = usecases.plan(svc, loaded.mesh, n, gripper=hand, mu=mu)
     return {**views.plan_view(result, loaded.watertight, rank_by), "warnings": list(loaded.warnings)}
 

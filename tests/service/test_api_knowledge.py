@@ -379,6 +379,12 @@ def test_the_stored_trials_teach_the_prior_of_predicted_success(make_client) -> 
     ]
     before = learned.post("/transfer", files=query).json()
     assert before["stats"]["prior"] == "robust_quality"  # no trial yet: nothing to learn from
+    form = {"n": "10", "rank_by": "predicted_success"}
+    planned = learned.post("/grasps", files=query, data=form).json()
+    assert planned["stats"]["prior"] == "robust_quality" and len(planned["grasps"]) == 10
+    assert [g["predicted_success"] for g in planned["grasps"]] == [
+        min(max(g["robust_quality"], 0.01), 0.99) for g in planned["grasps"]
+    ]
     ids = [g for s in stored for g in grasp_ids(learned, s)]
     assert len(ids) >= 50
     for g in ids:
@@ -392,3 +398,10 @@ def test_the_stored_trials_teach_the_prior_of_predicted_success(make_client) -> 
     shared = learned_by_pose.keys() & plain_by_pose.keys()
     assert len(shared) >= 10
     assert all(learned_by_pose[p] < 0.2 < plain_by_pose[p] for p in shared)
+    # Direct planning rated by the same model: 10 of 20 planned grasps, best predicted first.
+    rated = learned.post("/grasps", files=query, data=form).json()
+    predicted = [g["predicted_success"] for g in rated["grasps"]]
+    assert rated["stats"]["prior"] == "learned" and len(predicted) == 10
+    assert predicted == sorted(predicted, reverse=True) and max(predicted) < 0.2
+    unrated = learned.post("/grasps", files=query, data={"n": "10"}).json()
+    assert unrated["grasps"][0]["predicted_success"] is None and unrated["stats"]["prior"] is None
