@@ -346,11 +346,12 @@ def top_sets(
 def model_score(service, query: Query):  # -> a scorer of posed grasps, or None
     """The service's success model of the stored trials of every object the query does not exclude
     (service.success_model, what transfer_mesh's learned prior uses), as a scorer of posed grasps."""
+    from gtp.simulation import mass_properties
     from service.success_model import query_prior
 
     with service.db.read() as session:
         model = service.models.model(session, query.exclude)
-    return None if model is None else query_prior(model, query.mesh, GRIPPER)
+    return None if model is None else query_prior(model, mass_properties(query.mesh), GRIPPER)
 
 
 def pooled(outcomes: list[np.ndarray]) -> tuple[float, float, float, int, int]:

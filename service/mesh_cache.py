@@ -22,12 +22,13 @@ import trimesh
 from gtp.poses import CollisionChecker
 from gtp.rays import RayCaster
 from gtp.segmentation import Segmentation, segment_mesh
+from gtp.simulation import mass_properties
 
 
 @dataclass(frozen=True)
 class Prepared:
     """A query mesh ready for transfer: its segmentation and, built on first use, its ray caster and
-    collision checker (one BVH each)."""
+    collision checker (one BVH each) and its centre of mass and mass (gtp.simulation.mass_properties)."""
 
     segmentation: Segmentation
     mesh: trimesh.Trimesh
@@ -51,6 +52,12 @@ class Prepared:
         checker = self._get("checker", CollisionChecker)
         assert isinstance(checker, CollisionChecker)
         return checker
+
+    @property
+    def body(self) -> tuple[np.ndarray, float]:
+        body = self._get("body", mass_properties)
+        assert isinstance(body, tuple)
+        return body
 
 
 def geometry_key(mesh: trimesh.Trimesh, seed: int) -> str:

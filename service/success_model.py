@@ -94,10 +94,11 @@ class ModelCache:
 
 
 def query_prior(
-    model: SuccessModel, mesh: trimesh.Trimesh, gripper: Gripper
+    model: SuccessModel, body: tuple[np.ndarray, float], gripper: Gripper
 ) -> Callable[[object], np.ndarray]:
-    """A transfer_mesh prior: the model's success probability of each grasp as posed on the query."""
-    com, mass = mass_properties(mesh)
+    """A transfer_mesh prior: the model's success probability of each grasp as posed on the query, whose
+    centre of mass and mass are `body` (gtp.simulation.mass_properties)."""
+    com, mass = body
 
     def prior(found) -> np.ndarray:  # type: ignore[no-untyped-def]  # service.transfer.TransferredGrasps
         return model.predict(

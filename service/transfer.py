@@ -28,7 +28,7 @@ from gtp import tol
 from gtp.defaults import DEFAULT_METHOD
 from gtp.grasps import DEFAULT_MU, Grasps, assign_grasps
 from gtp.gripper import Gripper
-from gtp.knowledge import AVOID_TAG, fidelity_weight, predicted_success
+from gtp.knowledge import AVOID_TAG, SuccessModel, fidelity_weight, predicted_success
 from gtp.poses import CollisionChecker
 from gtp.ranking import SHORTLIST_FACTOR, fit_share, rank_candidates
 from gtp.rays import RayCaster
@@ -40,6 +40,7 @@ from gtp.similarity import occupancy_bits, part_size, rank_parts
 from gtp.transfer import METHODS, TransferResult, transfer_grasps
 from service.errors import InvalidInput
 from service.grippers import resolve_gripper
+from service.mesh_cache import Prepared
 from service.store import repositories
 from service.store.repositories import SourcePart
 from service.success_model import query_prior
@@ -282,6 +283,7 @@ def transfer_mesh(
         shortlists = _shortlist(service, session, segmentation, top_k, method, excluded)
         wanted = {i for s in shortlists for i, _ in s}
         stored = repositories.source_parts(session, wanted)  # a part deleted since the shortlist is absent
+        model = _learned_model(service, session, excluded) if prior is None else None
     # Parts deleted through another replica since the index last grew drop out of it now.
     service.index.forget(wanted - set(stored))
     ranked = _rank(segmentation, shortlists, stored, top_k, method, hand.max_opening)
@@ -306,7 +308,7 @@ def transfer_mesh(
             hand, mu, seed,
         )  # fmt: skip
     clock.lap("plan")
-    prior, prior_name = _prior(service, mesh, hand, excluded, prior)
+    prior, prior_name = _prior(prior, model, prepared, hand)
     found, rank_by = _choose(carried, planned, rank_by, task, max_grasps, min_grasps_per_part, prior)
     valid = len(carried.grasps)
     faithful = int(np.sum(carried.origin == TRANSFERRED))
@@ -318,19 +320,19 @@ def transfer_mesh(
     )  # fmt: skip
 
 
-def _prior(
-    service: Service, mesh: trimesh.Trimesh, hand: Gripper, excluded: set[int], prior: Prior
-) -> tuple[Prior, str]:
-    """The prior of predicted success and its name: the caller's, else with GTP_PRIOR=learned the
-    success model of the stored trials of the objects not excluded (once there is one), else None
-    (robust quality)."""
+def _learned_model(service: Service, session: Session, excluded: set[int]) -> SuccessModel | None:
+    """With GTP_PRIOR=learned, the success model of the stored trials of the objects not excluded (None
+    until there is one, and with GTP_PRIOR=robust_quality)."""
+    return service.models.model(session, excluded) if service.settings.prior == "learned" else None
+
+
+def _prior(prior: Prior, model: SuccessModel | None, prepared: Prepared, hand: Gripper) -> tuple[Prior, str]:
+    """The prior of predicted success and its name: the caller's, else the learned model's on the
+    query, else None (robust quality)."""
     if prior is not None:
         return prior, "given"
-    if service.settings.prior == "learned":
-        with service.db.read() as session:
-            model = service.models.model(session, excluded)
-        if model is not None:
-            return query_prior(model, mesh, hand), "learned"
+    if model is not None:
+        return query_prior(model, prepared.body, hand), "learned"
     return None, "robust_quality"
 
 

@@ -23,7 +23,7 @@ from gtp.knowledge import prior_mean
 from gtp.meshfile import LoadedMesh, MeshError, UnsupportedFormat, load_mesh, normalise_format
 from gtp.robot_grasps import plan_part_robot_grasps, plan_robot_grasps
 from gtp.similarity import N_BYTES, occupancy_bits
-from gtp.simulation import ShakeTest, SimulationUnavailable
+from gtp.simulation import ShakeTest, SimulationUnavailable, mass_properties
 from service.admission import SingleFlight
 from service.errors import InvalidMesh, NotFound, PayloadTooLarge, UnsupportedMediaType
 from service.grippers import gripper_label, resolve_gripper
@@ -140,7 +140,8 @@ def plan_rated(service: Service, mesh: trimesh.Trimesh, n: int, *, gripper: Grip
         rq = result.grasps.robust_quality
         return _rated(result, prior_mean(rq), "robust_quality")
     result = plan(service, mesh, 2 * n, gripper=gripper, mu=mu)
-    return _rated(result, prior_mean(query_prior(model, mesh, gripper)(result.grasps)), "learned", n)
+    score = query_prior(model, mass_properties(mesh), gripper)
+    return _rated(result, prior_mean(score(result.grasps)), "learned", n)
 
 
 def _rated(result: RobotPlanResult, predicted: np.ndarray, prior: str, keep: int | None = None) -> RatedPlan:

@@ -132,25 +132,28 @@ def segment_view(segmentation: Any, loaded: Any) -> dict[str, Any]:
     }
 
 
-def plan_view(result: Any, watertight: bool, rank_by: str = "quality") -> dict[str, Any]:
-    """POST /grasps: a gtp RobotPlanResult, ordered by rank_by ('quality' or 'robust_quality'), or a
-    usecases.RatedPlan (rank_by 'predicted_success': already in order, with each grasp's prediction)."""
-    rated = result if hasattr(result, "predicted") else None
-    if rated is not None:
-        result = rated.result
+def plan_view(
+    result: Any,
+    watertight: bool,
+    rank_by: str = "quality",
+    predicted: np.ndarray | None = None,
+    prior: str | None = None,
+) -> dict[str, Any]:
+    """POST /grasps: a gtp RobotPlanResult, ordered by rank_by ('quality' or 'robust_quality'); or with
+    (k,) predicted success and the prior that rated it (usecases.RatedPlan), already in that order."""
     robot = result.grasps
-    if rated is None:
+    if predicted is None:
         key = robot.robust_quality if rank_by == "robust_quality" else robot.grasps.quality
         robot = robot.take(np.lexsort((-robot.grasps.quality, -key)))
     grasps = posed_grasp_views(robot.grasps, robot.pose, robot.robust_quality)
-    if rated is not None:
-        for view, p in zip(grasps, rated.predicted.tolist(), strict=True):
+    if predicted is not None:
+        for view, p in zip(grasps, predicted.tolist(), strict=True):
             view["predicted_success"] = p
     stats = result.stats
     return {
         "grasps": grasps,
         "stats": {
-            **({"prior": rated.prior} if rated is not None else {}),
+            **({"prior": prior} if prior is not None else {}),
             "attempted": int(stats["candidates"]),
             "valid": len(robot),
             "antipodal": int(stats["antipodal"]),

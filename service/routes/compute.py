@@ -57,7 +57,8 @@ def post_grasps(
     _, loaded = load_upload(svc, mesh, file_format)
     if rank_by == "predicted_success":
         rated = usecases.plan_rated(svc, loaded.mesh, n, gripper=hand, mu=mu)
-        return {**views.plan_view(rated, loaded.watertight, rank_by), "warnings": list(loaded.warnings)}
+        view = views.plan_view(rated.result, loaded.watertight, rank_by, rated.predicted, rated.prior)
+        return {**view, "warnings": list(loaded.warnings)}
     result = usecases.plan(svc, loaded.mesh, n, gripper=hand, mu=mu)
     return {**views.plan_view(result, loaded.watertight, rank_by), "warnings": list(loaded.warnings)}
 

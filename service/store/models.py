@@ -11,7 +11,7 @@ import numpy as np
 import sqlalchemy as sa
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
 
-from service.store.packing import decimals_of, poses_of, unpack_block
+from service.store.packing import decimals_of, poses_of
 
 NAMING = {
     "ix": "ix_%(column_0_label)s",
@@ -125,14 +125,6 @@ class GraspBlockRow(Base):
     data: Mapped[bytes] = mapped_column(sa.LargeBinary)
 
     part: Mapped[PartRow] = relationship(back_populates="blocks")
-
-    def records(self, *, poses: bool = True) -> np.ndarray:
-        """(n_grasps,) packing.GRASP_RECORD records of the block's grasps, in id order."""
-        return unpack_block(self.data, poses=poses)
-
-    @property
-    def grasp_ids(self) -> np.ndarray:
-        return np.arange(self.first_grasp_id, self.first_grasp_id + self.n_grasps, dtype=np.int64)
 
 
 class CounterRow(Base):

@@ -154,7 +154,7 @@ def _block_row(
     part_id: int, first: int, records: np.ndarray, part_gripper: str | None, own_gripper: str | None
 ) -> dict:
     """The grasp_blocks row of records stored for one part with ids first .. first + k - 1."""
-    gripper = gripper_of_label(own_gripper if own_gripper is not None else part_gripper)
+    gripper = gripper_of_label(_label(own_gripper, part_gripper))
     depth = None if gripper is None else gripper.centre_depth
     return {
         "first_grasp_id": first,
@@ -220,9 +220,9 @@ def delete_object(session: Session, object_id: int) -> bool:
         .join(PartRow, GraspBlockRow.part_id == PartRow.id)
         .where(PartRow.object_id == object_id)
     )
-    for first, n in session.execute(in_object).all():
+    for first, last in _id_ranges(session.execute(in_object).all()):
         for table in (OutcomeRow, GraspTagRow):
-            session.execute(sa.delete(table).where(table.grasp_id.between(first, first + n - 1)))
+            session.execute(sa.delete(table).where(table.grasp_id.between(first, last)))
     result = session.execute(sa.delete(ObjectRow).where(ObjectRow.id == object_id))
     return bool(result.rowcount)  # type: ignore[attr-defined]
 
@@ -325,8 +325,9 @@ def _stored_grasps(
     """The grasps of a part's blocks (in id order) as StoredGrasps with their tags."""
     grasps = []
     for block in blocks:
-        gripper = block.own_gripper if block.own_gripper is not None else part.gripper
-        for grasp_id, record in zip(block.grasp_ids.tolist(), block.records(), strict=True):
+        gripper = _label(block.own_gripper, part.gripper)
+        records = packing.unpack_block(block.data)
+        for grasp_id, record in zip(_ids_of(block).tolist(), records, strict=True):
             grasp_tags = tags.get(grasp_id, [])
             grasps.append(StoredGrasp(grasp_id, part.id, part.object_id, record, gripper, grasp_tags))
     return grasps
@@ -334,14 +335,7 @@ def _stored_grasps(
 
 def _tags_in_blocks(session: Session, blocks: Sequence[GraspBlockRow]) -> dict[int, frozenset[str]]:
     """The tags of every tagged grasp of the blocks (by id ranges, not a list of every id)."""
-    found: dict[int, set[str]] = {}
-    for first, last in _id_ranges(blocks):
-        query = sa.select(GraspTagRow.grasp_id, GraspTagRow.tag).where(
-            GraspTagRow.grasp_id.between(first, last)
-        )
-        for grasp_id, tag in session.execute(query):
-            found.setdefault(int(grasp_id), set()).add(tag)
-    return {k: frozenset(v) for k, v in found.items()}
+    return _grasp_tags(session, (GraspTagRow.grasp_id.between(a, b) for a, b in _id_ranges(blocks)))
 
 
 def _id_ranges(blocks: Sequence[Any]) -> list[tuple[int, int]]:
@@ -489,8 +483,8 @@ def get_grasp(session: Session, grasp_id: int) -> StoredGrasp | None:
     part = session.scalars(
         sa.select(PartRow).where(PartRow.id == block.part_id).options(*_blobs_deferred())
     ).one()
-    record = block.records()[grasp_id - block.first_grasp_id]
-    gripper = block.own_gripper if block.own_gripper is not None else part.gripper
+    record = packing.unpack_block(block.data)[grasp_id - block.first_grasp_id]
+    gripper = _label(block.own_gripper, part.gripper)
     tags = sorted(tags_of_grasps(session, [grasp_id]).get(grasp_id, frozenset()))
     return StoredGrasp(grasp_id, part.id, part.object_id, record, gripper, tags)
 
@@ -556,33 +550,27 @@ def add_outcomes(
 
 def outcome_counts(session: Session, grasp_ids: Iterable[int]) -> dict[int, tuple[int, int]]:
     """(trials, successes) per grasp id asked for; grasps never tried are absent."""
-    counts: dict[int, tuple[int, int]] = {}
-    for chunk in _chunks(grasp_ids):
-        query = (
-            sa.select(
-                OutcomeRow.grasp_id,
-                sa.func.count(),
-                sa.func.sum(sa.case((OutcomeRow.success, 1), else_=0)),
-            )
-            .where(OutcomeRow.grasp_id.in_(chunk))
-            .group_by(OutcomeRow.grasp_id)
-        )
-        for grasp_id, trials, successes in session.execute(query):
-            counts[int(grasp_id)] = (int(trials), int(successes or 0))
-    return counts
+    wheres = (OutcomeRow.grasp_id.in_(chunk) for chunk in _chunks(grasp_ids))
+    return _count_outcomes(session, wheres)
 
 
 def _outcomes_in_blocks(session: Session, blocks: Sequence[Any]) -> dict[int, tuple[int, int]]:
     """(trials, successes) of every tried grasp of the blocks (by id ranges, not a list of every id)."""
+    wheres = (OutcomeRow.grasp_id.between(first, last) for first, last in _id_ranges(blocks))
+    return _count_outcomes(session, wheres)
+
+
+def _count_outcomes(session: Session, wheres: Iterable[Any]) -> dict[int, tuple[int, int]]:
+    """(trials, successes) per grasp id of the outcomes each condition selects, one query per condition."""
     counts: dict[int, tuple[int, int]] = {}
-    for first, last in _id_ranges(blocks):
+    for where in wheres:
         query = (
             sa.select(
                 OutcomeRow.grasp_id,
                 sa.func.count(),
                 sa.func.sum(sa.case((OutcomeRow.success, 1), else_=0)),
             )
-            .where(OutcomeRow.grasp_id.between(first, last))
+            .where(where)
             .group_by(OutcomeRow.grasp_id)
         )
         for grasp_id, trials, successes in session.execute(query):
@@ -630,7 +618,7 @@ def tried_grasps(session: Session) -> list[TriedGrasps]:
     counts = _outcomes_in_blocks(session, blocks)
     groups: dict[tuple[int, str], list[tuple[np.ndarray, np.ndarray]]] = {}
     for b in blocks:
-        label = _gripper_of(b)
+        label = _label(b.own_gripper, b.gripper)
         if label is None:
             continue
         ids = _ids_of(b)
@@ -694,9 +682,14 @@ def _tag(
 
 def tags_of_grasps(session: Session, grasp_ids: Iterable[int]) -> dict[int, frozenset[str]]:
     """The tags of each grasp asked for; untagged grasps are absent."""
+    return _grasp_tags(session, (GraspTagRow.grasp_id.in_(chunk) for chunk in _chunks(grasp_ids)))
+
+
+def _grasp_tags(session: Session, wheres: Iterable[Any]) -> dict[int, frozenset[str]]:
+    """The tags per grasp id of the grasp tags each condition selects, one query per condition."""
     found: dict[int, set[str]] = {}
-    for chunk in _chunks(grasp_ids):
-        query = sa.select(GraspTagRow.grasp_id, GraspTagRow.tag).where(GraspTagRow.grasp_id.in_(chunk))
+    for where in wheres:
+        query = sa.select(GraspTagRow.grasp_id, GraspTagRow.tag).where(where)
         for grasp_id, tag in session.execute(query):
             found.setdefault(int(grasp_id), set()).add(tag)
     return {k: frozenset(v) for k, v in found.items()}
@@ -765,13 +758,13 @@ def object_grasps(session: Session, object_id: int) -> StoredGrasps:
         grasps=_grasps_of(records),
         pose=packing.poses_of(records),
         robust_quality=packing.decimals_of(records["robust_quality"]),
-        grippers=[_gripper_of(b) for b in blocks for _ in range(b.n_grasps)],
+        grippers=[_label(b.own_gripper, b.gripper) for b in blocks for _ in range(b.n_grasps)],
     )
 
 
-def _gripper_of(block: Any) -> str | None:
-    """The gripper label of a block's grasps: its own, else its part's (a row with both)."""
-    return block.own_gripper if block.own_gripper is not None else block.gripper
+def _label(own_gripper: str | None, part_gripper: str | None) -> str | None:
+    """The gripper label of a block's grasps: the block's own, else its part's."""
+    return own_gripper if own_gripper is not None else part_gripper
 
 
 def points_of(row: PartRow) -> np.ndarray:
