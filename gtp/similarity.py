@@ -149,7 +149,7 @@ def primitive_kind(sq: Superquadric) -> str:
 
 # ---- descriptors beside the occupancy bits: a surface histogram, proportions and size --------------
 D2_BINS = 16
-_D2_PAIRS = 3000
+D2_PAIRS = 3000
 _D2_SEED = 20240612
 
 
@@ -161,19 +161,26 @@ def shape_distribution(points: np.ndarray) -> np.ndarray:
     points give the same histogram on every machine.
     points : (n, 3) float surface samples of one part
     """
+    counts = d2_counts(points)
+    return counts / counts.sum()
+
+
+def d2_counts(points: np.ndarray) -> np.ndarray:
+    """(D2_BINS,) int64 the pair counts of shape_distribution (which is counts / counts.sum()): D2_PAIRS
+    pairs, or one in every bin (a uniform histogram) when the points are fewer than two or all one."""
     points = np.asanyarray(points, dtype=np.float64)
     n = len(points)
+    uniform = np.ones(D2_BINS, dtype=np.int64)
     if n < 2:
-        return np.full(D2_BINS, 1.0 / D2_BINS)
-    pairs = np.random.Generator(np.random.PCG64(_D2_SEED)).integers(0, n, size=(_D2_PAIRS, 2))
+        return uniform
+    pairs = np.random.Generator(np.random.PCG64(_D2_SEED)).integers(0, n, size=(D2_PAIRS, 2))
     distance = np.linalg.norm(points[pairs[:, 0]] - points[pairs[:, 1]], axis=1)
     top = distance.max()
     if top <= 0:
-        return np.full(D2_BINS, 1.0 / D2_BINS)
-    counts = np.bincount(
+        return uniform
+    return np.bincount(
         np.minimum((distance / top * D2_BINS).astype(np.int64), D2_BINS - 1), minlength=D2_BINS
     )
-    return counts / counts.sum()
 
 
 def proportions(sq: Superquadric) -> np.ndarray:

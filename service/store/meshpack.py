@@ -30,7 +30,9 @@ VERSION = 1
 # label itemsize (0 absent, 1, 2), number of vertices, number of faces (also of labels).
 _HEADER = struct.Struct("<2sBBBBII")
 _UINTS: dict[int, type[np.unsignedinteger]] = {1: np.uint8, 2: np.uint16, 4: np.uint32, 8: np.uint64}
-_FILTERS = [{"id": lzma.FILTER_LZMA2, "preset": 6}]
+# lc = lp = pb = 0: byte planes of numbers have no text-like context. An xz stream names its filters, so
+# values packed with other settings (lc = 3, lp = 0, pb = 2 before) decode the same.
+_FILTERS = [{"id": lzma.FILTER_LZMA2, "preset": 6 | lzma.PRESET_EXTREME, "lc": 0, "lp": 0, "pb": 0}]
 
 
 @dataclass(frozen=True)

@@ -59,9 +59,10 @@ class PartRow(Base):
     frame              : 12 float64 bytes, world_from_part: the rotation by rows, then the translation
                          (packing.pack_frame)
     occupancy          : gtp.similarity.N_BYTES packed bits used for ranking
-    points             : (n, 3) float32 surface sample of the part, n <= packing.STORED_POINTS, zlib of
-                         its byte planes (packing.pack_points, lossless)
-    shape_distribution : float64 bytes, (gtp.similarity.D2_BINS,) D2 histogram of the full sample
+    points             : (n, 3) float32 surface sample of the part, n <= packing.STORED_POINTS, LZMA2
+                         of its byte planes (packing.pack_points, lossless; zlib before revision 0008)
+    shape_distribution : (gtp.similarity.D2_BINS,) D2 histogram of the full sample, as its uint16 pair
+                         counts (packing.pack_shape_distribution; the float64 histogram before 0008)
     gripper            : the gripper its grasps were planned for: a preset name, or the custom
                          gripper's JSON (null for grasps stored before v2)
     """

@@ -3,7 +3,10 @@
 In memory one grasp is one fixed-size little-endian record (GRASP_RECORD, 144 bytes). On disk the
 grasps stored together for one part (a block: `grasp_blocks.data`) are packed as one value
 (pack_block): the records' byte planes, each pose that the planner's own roll search reproduces kept
-as its roll index (one byte, in place of 48), in one LZMA2 stream: about 70 bytes a grasp.
+as its roll index (one byte, in place of 48), in one LZMA2 stream: about 55 bytes a grasp. A grasp's
+normals are those of the faces its contacts lie on, so a block whose normals are all the float32 face
+normals of the object's kept mesh leaves them out (format version 2); its readers that report normals
+give the block those face normals back (unpack_block(face_normals=...)).
 
 Precision: the contacts, which transfer
 carries over, and the quality, which orders grasps, stay float64, so transfers and orderings are
@@ -22,9 +25,11 @@ import struct
 import zlib
 
 import numpy as np
+import trimesh
 
 from gtp.poses import poses_from_contacts, roll_angles
 from gtp.registration import MAX_ALIGN_POINTS, subsample
+from gtp.similarity import D2_BINS
 
 GRASP_RECORD = np.dtype(
     [
@@ -73,7 +78,9 @@ def pack_grasps(
 # A block value: _BLOCK_HEADER, then one raw LZMA2 stream of the byte planes of the k _BLOCK_FIELDS
 # records and then of the m poses kept as they are ((m, 3, 4) float32, in grasp order).
 _BLOCK_MAGIC = b"gb"
-_BLOCK_VERSION = 1
+# version 1 keeps every field of _BLOCK_KEPT; version 2 leaves out the normals (the kept mesh's face
+# normals of the grasps' faces).
+_WITH_NORMALS, _MESH_NORMALS = 1, 2
 # magic, version, roll count r, number of grasps k, number of poses kept m, centre depth (NaN: none)
 _BLOCK_HEADER = struct.Struct("<2sBBIId")
 # pose codes: 0 .. r-1 the roll index of poses_from_contacts(contacts, centre_depth, roll_angles(r));
@@ -82,14 +89,17 @@ POSE_KEPT = 255  # the pose as it is, after the records
 _BLOCK_KEPT = ("contacts", "quality", "normals", "faces", "robust_quality", "clearance")  # as they are
 
 
-def _block_fields() -> np.dtype:
+def _block_fields(kept: tuple[str, ...]) -> np.dtype:
     """The dtype of a block's records: GRASP_RECORD's kept fields, then the pose code."""
     fields = GRASP_RECORD.fields
     assert fields is not None
-    return np.dtype([(name, fields[name][0]) for name in _BLOCK_KEPT] + [("pose_code", "u1")])
+    return np.dtype([(name, fields[name][0]) for name in kept] + [("pose_code", "u1")])
 
 
-_BLOCK_FIELDS = _block_fields()
+_BLOCK_FIELDS = {
+    _WITH_NORMALS: _block_fields(_BLOCK_KEPT),
+    _MESH_NORMALS: _block_fields(tuple(name for name in _BLOCK_KEPT if name != "normals")),
+}
 # lc = lp = pb = 0: byte planes of numbers have no text-like context; a 1 MiB window holds any block.
 _BLOCK_FILTERS = [
     {
@@ -103,12 +113,16 @@ _BLOCK_FILTERS = [
 ]
 
 
-def pack_block(records: np.ndarray, centre_depth: float | None, rolls: int) -> bytes:
+def pack_block(
+    records: np.ndarray, centre_depth: float | None, rolls: int, face_normals: np.ndarray | None = None
+) -> bytes:
     """The grasp_blocks.data value of (k,) GRASP_RECORD records, lossless (unpack_block gives them back).
 
     centre_depth, rolls : the gripper's centre depth and the roll count its poses were searched over
     (gtp.poses); a pose is kept as its roll index where poses_from_contacts with them reproduces every
     float32 of it, and as it is otherwise (imported grasps, other grippers). None: every pose as it is.
+    face_normals : (f, 3) float32 face normals of the object's kept mesh (face_normals_of), or None; the
+    normals are left out when every grasp's are exactly those of its faces.
     """
     records = np.ascontiguousarray(records, dtype=GRASP_RECORD)
     k = len(records)
@@ -120,35 +134,46 @@ def pack_block(records: np.ndarray, centre_depth: float | None, rolls: int) -> b
         found = _rolled_poses(records["contacts"], centre_depth, rolls) == records["pose"][:, None]
         match = found.all(axis=(2, 3)) & posed[:, None]
         codes = np.where(match.any(axis=1), match.argmax(axis=1), codes).astype(np.uint8)
-    fields = np.zeros(k, dtype=_BLOCK_FIELDS)
-    for name in _BLOCK_KEPT:
-        fields[name] = records[name]
+    version = _MESH_NORMALS if _normals_of_faces(records, face_normals) else _WITH_NORMALS
+    fields = np.zeros(k, dtype=_BLOCK_FIELDS[version])
+    for name in fields.dtype.names or ():
+        if name != "pose_code":
+            fields[name] = records[name]
     fields["pose_code"] = codes
     kept = np.ascontiguousarray(records["pose"][codes == POSE_KEPT], dtype="<f4")
     depth = np.nan if centre_depth is None else float(centre_depth)
-    header = _BLOCK_HEADER.pack(_BLOCK_MAGIC, _BLOCK_VERSION, rolls, k, len(kept), depth)
+    header = _BLOCK_HEADER.pack(_BLOCK_MAGIC, version, rolls, k, len(kept), depth)
     body = _record_planes(fields) + _record_planes(kept.reshape(len(kept), 12))
     return header + lzma.compress(body, format=lzma.FORMAT_RAW, filters=_BLOCK_FILTERS)
 
 
-def unpack_block(value: bytes, *, poses: bool = True) -> np.ndarray:
+def unpack_block(value: bytes, *, poses: bool = True, face_normals: np.ndarray | None = None) -> np.ndarray:
     """(k,) GRASP_RECORD records of a grasp_blocks.data value (pack_block), bit for bit those packed.
 
     poses=False leaves every pose NaN and skips recomputing them (for readers of contacts and quality).
+    face_normals : (f, 3) float32 face normals of the object's kept mesh (face_normals_of); a block that
+    left its normals out gets them from there, and NaN normals without them (for readers that do not
+    report normals, such as transfer).
     """
     if len(value) < _BLOCK_HEADER.size or value[:2] != _BLOCK_MAGIC:
         raise ValueError(f"not a block of grasps (it starts {value[:2]!r}, not {_BLOCK_MAGIC!r})")
     _, version, rolls, k, m, depth = _BLOCK_HEADER.unpack_from(value)
-    if version != _BLOCK_VERSION:
-        raise ValueError(f"a block of grasps of format version {version}; this gtp reads {_BLOCK_VERSION}")
+    if version not in _BLOCK_FIELDS:
+        raise ValueError(
+            f"a block of grasps of format version {version}; this gtp reads {sorted(_BLOCK_FIELDS)}"
+        )
+    dtype = _BLOCK_FIELDS[version]
     body = lzma.decompress(value[_BLOCK_HEADER.size :], format=lzma.FORMAT_RAW, filters=_BLOCK_FILTERS)
-    split = k * _BLOCK_FIELDS.itemsize
+    split = k * dtype.itemsize
     if len(body) != split + m * 48:
         raise ValueError(f"a block of grasps of {len(body)} bytes where its header says {split + m * 48}")
-    fields = _from_planes(body[:split], _BLOCK_FIELDS, k)
+    fields = _from_planes(body[:split], dtype, k)
     records = np.zeros(k, dtype=GRASP_RECORD)
-    for name in _BLOCK_KEPT:
-        records[name] = fields[name]
+    for name in dtype.names or ():
+        if name != "pose_code":
+            records[name] = fields[name]
+    if version == _MESH_NORMALS:
+        records["normals"] = np.nan if face_normals is None else face_normals[records["faces"]]
     records["pose"] = np.nan
     if poses:
         codes = fields["pose_code"]
@@ -159,6 +184,30 @@ def unpack_block(value: bytes, *, poses: bool = True) -> np.ndarray:
             every = _rolled_poses(records["contacts"], depth, rolls)  # all k, as packed
             records["pose"][rolled] = every[rolled, codes[rolled]]
     return records
+
+
+def normals_left_out(value: bytes) -> bool:
+    """True when a grasp_blocks.data value left its normals out (unpack_block needs face_normals)."""
+    return len(value) > 2 and value[:2] == _BLOCK_MAGIC and value[2] == _MESH_NORMALS
+
+
+def face_normals_of(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(f, 3) float32 the face normals of a kept mesh: those the planner and the importer computed on it
+    (trimesh's, of the mesh as loaded, gtp.meshfile), as a stored grasp's float32 normals."""
+    mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False, validate=False)
+    return np.asarray(mesh.face_normals, dtype=np.float64).astype(np.float32)
+
+
+def _normals_of_faces(records: np.ndarray, face_normals: np.ndarray | None) -> bool:
+    """True when every record's normals are bit for bit the float32 face normals of its faces."""
+    if face_normals is None or len(records) == 0:
+        return False
+    faces = records["faces"]
+    if faces.min() < 0 or faces.max() >= len(face_normals):
+        return False
+    mine = np.ascontiguousarray(records["normals"], dtype="<f4")
+    theirs = np.ascontiguousarray(face_normals[faces], dtype="<f4")
+    return bool(np.array_equal(mine.view(np.uint32), theirs.view(np.uint32)))
 
 
 def _rolled_poses(contacts: np.ndarray, centre_depth: float, rolls: int) -> np.ndarray:
@@ -204,18 +253,48 @@ def sample_points(points: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(subsample(np.asarray(points), STORED_POINTS), dtype=np.float32)
 
 
+# A points value: _POINTS_MAGIC then one raw LZMA2 stream (_BLOCK_FILTERS) of the points' byte planes
+# by coordinate. Values written before it are one zlib stream of the same planes (their first byte is
+# 0x78, never the magic's).
+_POINTS_MAGIC = b"gp\x01"
+
+
 def pack_points(points: np.ndarray) -> bytes:
-    """The parts.points value of (n, 3) float32 points: zlib of their bytes by coordinate (all x, all y,
-    all z), split into byte planes (the high bytes of nearby points repeat); lossless."""
+    """The parts.points value of (n, 3) float32 points: their bytes by coordinate (all x, all y, all z),
+    split into byte planes (the high bytes of nearby points repeat), in one LZMA2 stream; lossless."""
     by_coordinate = np.ascontiguousarray(np.asarray(points, dtype="<f4").reshape(-1, 3).T).reshape(-1)
     planes = by_coordinate.view(np.uint8).reshape(-1, 4).T
-    return zlib.compress(planes.tobytes(), 9)
+    return _POINTS_MAGIC + lzma.compress(planes.tobytes(), format=lzma.FORMAT_RAW, filters=_BLOCK_FILTERS)
 
 
 def unpack_points(value: bytes) -> np.ndarray:
-    """(n, 3) float32 points of a parts.points value (pack_points), bit for bit those packed."""
-    planes = np.frombuffer(zlib.decompress(value), dtype=np.uint8).reshape(4, -1)
+    """(n, 3) float32 points of a parts.points value (pack_points, or the zlib values before it), bit for
+    bit those packed."""
+    if value[: len(_POINTS_MAGIC)] == _POINTS_MAGIC:
+        raw = lzma.decompress(value[len(_POINTS_MAGIC) :], format=lzma.FORMAT_RAW, filters=_BLOCK_FILTERS)
+    else:
+        raw = zlib.decompress(value)
+    planes = np.frombuffer(raw, dtype=np.uint8).reshape(4, -1)
     return np.ascontiguousarray(np.ascontiguousarray(planes.T).view("<f4").reshape(3, -1).T)
+
+
+def pack_shape_distribution(counts: np.ndarray) -> bytes:
+    """The parts.shape_distribution value of a part's (D2_BINS,) int D2 pair counts
+    (gtp.similarity.d2_counts): uint16 each (a count never exceeds D2_PAIRS), 2 bytes a bin."""
+    counts = np.asarray(counts)
+    if counts.min() < 0 or counts.max() > np.iinfo(np.uint16).max:
+        raise ValueError(f"D2 counts from {counts.min()} to {counts.max()}; a value holds 0 to 65535")
+    return counts.astype("<u2").tobytes()
+
+
+def unpack_shape_distribution(value: bytes) -> np.ndarray:
+    """(D2_BINS,) float64 the D2 histogram of a parts.shape_distribution value: counts / counts.sum() of
+    the uint16 counts (pack_shape_distribution), bit for bit gtp.similarity.shape_distribution; values
+    written before it are the histogram itself, float64 (8 bytes a bin)."""
+    if len(value) == 2 * D2_BINS:
+        counts = np.frombuffer(value, dtype="<u2").astype(np.int64)
+        return counts / counts.sum()
+    return np.frombuffer(value, dtype="<f8").astype(np.float64)
 
 
 def pack_frame(rotation: np.ndarray, translation: np.ndarray) -> bytes:

@@ -13,7 +13,7 @@ from sqlalchemy.orm import Session, defer, selectinload
 
 from gtp import tol
 from gtp.grasps import Grasps
-from gtp.similarity import shape_distribution
+from gtp.similarity import d2_counts
 from gtp.superquadric import Superquadric
 from service.grippers import gripper_of_label
 from service.store import meshpack, packing
@@ -113,8 +113,10 @@ def insert_object(
     row = ObjectRow(
         name=name, category=category, sha256=sha256, format=format, n_faces=n_faces, watertight=watertight
     )
+    normals = None
     if vertices is not None and faces is not None:
         row.mesh = meshpack.pack_mesh(vertices, faces, face_labels_of(len(faces), parts))
+        normals = packing.face_normals_of(vertices, faces)
     for part in parts:
         row.parts.append(_part_row(part))
     session.add(row)
@@ -125,7 +127,7 @@ def insert_object(
     for part, part_row in zip(parts, row.parts, strict=True):
         if len(part.grasps):
             records = _records(part.grasps, part.pose, part.robust_quality, part.clearance)
-            blocks.append(_block_row(part_row.id, first, records, part.gripper, None))
+            blocks.append(_block_row(part_row.id, first, records, part.gripper, None, normals))
             first += len(records)
     if blocks:
         session.execute(sa.insert(GraspBlockRow), blocks)
@@ -151,9 +153,18 @@ def allocate_grasp_ids(session: Session, k: int) -> int:
 
 
 def _block_row(
-    part_id: int, first: int, records: np.ndarray, part_gripper: str | None, own_gripper: str | None
+    part_id: int,
+    first: int,
+    records: np.ndarray,
+    part_gripper: str | None,
+    own_gripper: str | None,
+    face_normals: np.ndarray | None,
 ) -> dict:
-    """The grasp_blocks row of records stored for one part with ids first .. first + k - 1."""
+    """The grasp_blocks row of records stored for one part with ids first .. first + k - 1.
+
+    face_normals : (f, 3) float32 of the object's kept mesh (None without one): normals equal to them
+    are not stored (packing.pack_block).
+    """
     gripper = gripper_of_label(_label(own_gripper, part_gripper))
     depth = None if gripper is None else gripper.centre_depth
     return {
@@ -161,7 +172,7 @@ def _block_row(
         "part_id": part_id,
         "n_grasps": len(records),
         "own_gripper": own_gripper,
-        "data": packing.pack_block(records, depth, tol.ROLLS),
+        "data": packing.pack_block(records, depth, tol.ROLLS, face_normals),
     }
 
 
@@ -190,7 +201,7 @@ def _part_row(part: NewPart) -> PartRow:
         occupancy=np.ascontiguousarray(part.occupancy, dtype=np.uint8).tobytes(),
         points=packing.pack_points(packing.sample_points(points)),
         # Of the sample as stored before (float32), so ranking sees the histogram it always computed.
-        shape_distribution=shape_distribution(points).astype("<f8").tobytes(),
+        shape_distribution=packing.pack_shape_distribution(d2_counts(points)),
         gripper=part.gripper,
     )
 
@@ -248,6 +259,29 @@ def object_face_labels(session: Session, object_id: int) -> np.ndarray | None:
     the object was stored before its mesh was kept (or does not exist)."""
     stored = stored_mesh(session, object_id)
     return None if stored is None else stored.labels
+
+
+class FaceNormals:
+    """The float32 face normals of objects' kept meshes (packing.face_normals_of), each decoded once, when
+    first needed: a block that left its grasps' normals out gets them back from here."""
+
+    def __init__(self, session: Session):
+        self._session = session
+        self._by_object: dict[int, np.ndarray | None] = {}
+
+    def of_object(self, object_id: int) -> np.ndarray | None:
+        """(f, 3) float32 of the object's kept mesh; None when it has none."""
+        if object_id not in self._by_object:
+            stored = stored_mesh(self._session, object_id)
+            normals = None
+            if stored is not None and stored.vertices is not None and stored.faces is not None:
+                normals = packing.face_normals_of(stored.vertices, stored.faces)
+            self._by_object[object_id] = normals
+        return self._by_object[object_id]
+
+    def of_block(self, object_id: int, value: bytes) -> np.ndarray | None:
+        """The face normals a block of the object needs to give back its normals (None: it needs none)."""
+        return self.of_object(object_id) if packing.normals_left_out(value) else None
 
 
 def stored_mesh(session: Session, object_id: int) -> meshpack.StoredMesh | None:
@@ -315,18 +349,19 @@ def _load_grasps(session: Session, rows: Sequence[PartRow]) -> None:
             blocks[block.part_id].append(block)
     every = [block for found in blocks.values() for block in found]
     tags = {k: sorted(v) for k, v in _tags_in_blocks(session, every).items()}
+    normals = FaceNormals(session)
     for row in rows:
-        row.__dict__["_grasps"] = _stored_grasps(row, blocks[row.id], tags)
+        row.__dict__["_grasps"] = _stored_grasps(row, blocks[row.id], tags, normals)
 
 
 def _stored_grasps(
-    part: PartRow, blocks: Sequence[GraspBlockRow], tags: dict[int, list[str]]
+    part: PartRow, blocks: Sequence[GraspBlockRow], tags: dict[int, list[str]], normals: FaceNormals
 ) -> list[StoredGrasp]:
     """The grasps of a part's blocks (in id order) as StoredGrasps with their tags."""
     grasps = []
     for block in blocks:
         gripper = _label(block.own_gripper, part.gripper)
-        records = packing.unpack_block(block.data)
+        records = packing.unpack_block(block.data, face_normals=normals.of_block(part.object_id, block.data))
         for grasp_id, record in zip(_ids_of(block).tolist(), records, strict=True):
             grasp_tags = tags.get(grasp_id, [])
             grasps.append(StoredGrasp(grasp_id, part.id, part.object_id, record, gripper, grasp_tags))
@@ -483,7 +518,8 @@ def get_grasp(session: Session, grasp_id: int) -> StoredGrasp | None:
     part = session.scalars(
         sa.select(PartRow).where(PartRow.id == block.part_id).options(*_blobs_deferred())
     ).one()
-    record = packing.unpack_block(block.data)[grasp_id - block.first_grasp_id]
+    face_normals = FaceNormals(session).of_block(part.object_id, block.data)
+    record = packing.unpack_block(block.data, face_normals=face_normals)[grasp_id - block.first_grasp_id]
     gripper = _label(block.own_gripper, part.gripper)
     tags = sorted(tags_of_grasps(session, [grasp_id]).get(grasp_id, frozenset()))
     return StoredGrasp(grasp_id, part.id, part.object_id, record, gripper, tags)
@@ -509,18 +545,23 @@ def add_grasps(
     # The gripper label is the part's; a block keeps its own only where it differs (an import for
     # another gripper than the part's grasps were planned for).
     asked = sorted(set(parts.tolist()))
-    planned_for = dict(
-        session.execute(sa.select(PartRow.id, PartRow.gripper).where(PartRow.id.in_(asked))).all()
-    )
+    planned_for = {
+        int(r.id): (r.gripper, int(r.object_id))
+        for r in session.execute(
+            sa.select(PartRow.id, PartRow.gripper, PartRow.object_id).where(PartRow.id.in_(asked))
+        )
+    }
+    normals = FaceNormals(session)
     first = allocate_grasp_ids(session, k)
     ids = np.zeros(k, dtype=np.int64)
     blocks = []
     for part_id in asked:
         mine = np.flatnonzero(parts == part_id)  # input order within the part
         ids[mine] = first + np.arange(len(mine))
-        part_gripper = planned_for.get(part_id)
+        part_gripper, object_id = planned_for.get(part_id, (None, None))
         own = None if part_gripper == gripper else gripper
-        blocks.append(_block_row(part_id, first, records[mine], part_gripper, own))
+        face_normals = None if object_id is None else normals.of_object(object_id)
+        blocks.append(_block_row(part_id, first, records[mine], part_gripper, own, face_normals))
         first += len(mine)
         session.execute(
             sa.update(PartRow).where(PartRow.id == part_id).values(n_grasps=PartRow.n_grasps + len(mine))
@@ -751,7 +792,10 @@ def object_grasps(session: Session, object_id: int) -> StoredGrasps:
     if not blocks:
         empty = np.zeros(0, dtype=np.int64)
         return StoredGrasps(empty, empty, Grasps.empty(), np.zeros((0, 4, 4)), np.zeros(0), [])
-    records = np.concatenate([packing.unpack_block(b.data) for b in blocks])
+    normals = FaceNormals(session)
+    records = np.concatenate(
+        [packing.unpack_block(b.data, face_normals=normals.of_block(object_id, b.data)) for b in blocks]
+    )
     return StoredGrasps(
         part_ids=np.concatenate([np.full(b.n_grasps, b.part_id, dtype=np.int64) for b in blocks]),
         ids=np.concatenate([_ids_of(b) for b in blocks]),
@@ -774,7 +818,7 @@ def points_of(row: PartRow) -> np.ndarray:
 
 def shape_distribution_of(row: PartRow) -> np.ndarray:
     """(D2_BINS,) float the part's D2 histogram (gtp.similarity.shape_distribution), stored at insert."""
-    return np.frombuffer(row.shape_distribution, dtype="<f8").astype(np.float64)
+    return packing.unpack_shape_distribution(row.shape_distribution)
 
 
 def _blobs_deferred() -> tuple:

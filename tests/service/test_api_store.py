@@ -114,6 +114,25 @@ def test_part_detail_has_its_grasps_with_ids(client, capsule_stl) -> None:
         assert np.linalg.norm(grasp["normals"], axis=1) == pytest.approx([1, 1])
 
 
+def test_stored_grasps_report_the_normals_of_the_faces_they_hold(client, capsule_stl) -> None:
+    """A block stores no normals the kept mesh gives: every reader that reports them gets them back."""
+    import trimesh
+
+    stored = post_parts(client, capsule_stl).json()
+    object_id = stored["object"]["id"]
+    listed = client.get(f"/objects/{object_id}/grasps").json()["grasps"]
+    detail = [g for p in stored["parts"] for g in client.get(f"/parts/{p['id']}").json()["grasps"]]
+    assert len(listed) == len(detail) > 0
+    by_id = {g["id"]: g for g in detail}
+    mesh = trimesh.load(trimesh.util.wrap_as_stream(capsule_stl), file_type="stl")
+    for grasp in listed[:20]:
+        one = client.get(f"/grasps/{grasp['id']}").json()
+        assert one["normals"] == by_id[grasp["id"]]["normals"] == grasp["normals"]
+        contacts = np.asarray(grasp["contacts"]).reshape(2, 3)
+        _, _, faces = trimesh.proximity.closest_point(mesh, contacts)
+        np.testing.assert_allclose(np.reshape(grasp["normals"], (2, 3)), mesh.face_normals[faces], atol=1e-6)
+
+
 def test_delete_object_removes_its_parts_and_grasps(client, capsule_stl) -> None:
     stored = post_parts(client, capsule_stl).json()
     object_id = stored["object"]["id"]
