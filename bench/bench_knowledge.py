@@ -340,6 +340,10 @@ def top_sets(
         predicted = np.concatenate([pool.predicted_success, planned_predicted])
         order = np.argsort(-predicted, kind="stable")[:top]
         sets["transfer + planned"] = SimpleNamespace(pose=np.concatenate([pool.pose, more.pose])[order])
+        # The transfer ranked by the model alone: the sources' own outcomes not counted (source_weight 0).
+        sets["transfer, model"] = transfer_mesh(
+            service, query.mesh, rank_by="predicted_success", prior=prior, source_weight=0.0, **common
+        )
     return sets
 
 
@@ -492,7 +496,7 @@ def experiment(
     service, queries: list[Query], test: ShakeTest, top: int, fresh_trials: int, per_part: int,
     prior: str = "robust",
 ) -> None:  # fmt: skip
-    learned = ("planned, model", "transfer + planned") if prior == "learned" else ()
+    learned = ("planned, model", "transfer + planned", "transfer, model") if prior == "learned" else ()
     names = ("predicted", "quality", "planned", *learned)
     rows, outcomes = [], {n: [] for n in names}
     best_other, top_other, seconds, runs, seen = [], [], 0.0, 0, {}

@@ -254,6 +254,7 @@ def transfer_mesh(
     rank_by: str | None = None,
     task: str | None = None,
     prior: Prior = None,
+    source_weight: float = 1.0,
 ) -> TransferOutcome:
     """Grasps for the mesh from the stored parts most similar to each of its parts, posed for the gripper.
 
@@ -267,6 +268,8 @@ def transfer_mesh(
     task: keep only grasps carrying this tag, and plan no top-up (module docstring).
     prior: the prior mean of predicted_success for every grasp, or a function of the posed grasps
     giving each one's, or None for each grasp's robust quality.
+    source_weight: in [0, 1], how much the sources' outcomes count in predicted_success beside their
+    fidelity weight (1: as gtp.knowledge has it; 0: the prior alone).
     """
     if method not in METHODS:
         raise InvalidInput(f"method {method!r} is not known; use one of {', '.join(METHODS)}")
@@ -309,7 +312,9 @@ def transfer_mesh(
         )  # fmt: skip
     clock.lap("plan")
     prior, prior_name = _prior(prior, model, prepared, hand)
-    found, rank_by = _choose(carried, planned, rank_by, task, max_grasps, min_grasps_per_part, prior)
+    found, rank_by = _choose(
+        carried, planned, rank_by, task, max_grasps, min_grasps_per_part, prior, source_weight
+    )
     valid = len(carried.grasps)
     faithful = int(np.sum(carried.origin == TRANSFERRED))
     return TransferOutcome(
@@ -344,22 +349,25 @@ def _choose(
     max_grasps: int,
     per_part: int,
     prior: Prior = None,
+    source_weight: float = 1.0,
 ) -> tuple[TransferredGrasps, str]:
     """The grasps to return, with their predicted success, and what ordered them: rank_by, or when None
     predicted_success if any carried grasp's source has outcomes, else quality. A task keeps only the
     grasps carrying its tag."""
     if rank_by is None:
         rank_by = "predicted_success" if bool(np.any(carried.source_trials > 0)) else "quality"
-    found = _with_prediction(TransferredGrasps.concatenate([carried, planned]), prior)
+    found = _with_prediction(TransferredGrasps.concatenate([carried, planned]), prior, source_weight)
     if task is not None:
         found = found.take(np.array([task in t for t in found.tags], dtype=bool))
     return _select(found, max_grasps, per_part, _score(found, rank_by)), rank_by
 
 
-def _with_prediction(found: TransferredGrasps, prior: Prior = None) -> TransferredGrasps:
+def _with_prediction(
+    found: TransferredGrasps, prior: Prior = None, source_weight: float = 1.0
+) -> TransferredGrasps:
     """The posed grasps with their predicted success (gtp.knowledge): 'adapted' and planned grasps get
     fidelity weight 0, so their prediction rests on their prior (robust quality on the query) alone."""
-    weight = fidelity_weight(found.turn_deg, found.shift_m, found.origin == TRANSFERRED)
+    weight = source_weight * fidelity_weight(found.turn_deg, found.shift_m, found.origin == TRANSFERRED)
     mean = prior(found) if callable(prior) else prior
     predicted = predicted_success(
         found.robust_quality, found.source_trials, found.source_successes, weight, mean
