@@ -25,9 +25,7 @@ import numpy as np
 import sqlalchemy as sa
 from alembic import op
 
-from gtp import tol
 from gtp.similarity import D2_BINS, D2_PAIRS
-from service.grippers import gripper_of_label
 from service.store import meshpack, packing
 
 revision = "0008"
@@ -42,7 +40,6 @@ parts = sa.table(
     "parts",
     sa.column("id", sa.Integer),
     sa.column("object_id", sa.Integer),
-    sa.column("gripper", sa.Text),
     sa.column("points", sa.LargeBinary),
     sa.column("shape_distribution", sa.LargeBinary),
 )
@@ -50,7 +47,6 @@ blocks = sa.table(
     "grasp_blocks",
     sa.column("first_grasp_id", sa.Integer),
     sa.column("part_id", sa.Integer),
-    sa.column("gripper", sa.Text),
     sa.column("data", sa.LargeBinary),
 )
 
@@ -81,28 +77,28 @@ def _repack(upgrading: bool) -> None:
     connection = op.get_bind()
     for chunk in _object_chunks(connection):
         rows = connection.execute(
-            sa.select(
-                parts.c.id, parts.c.object_id, parts.c.gripper, parts.c.points, parts.c.shape_distribution
-            ).where(parts.c.object_id.in_(chunk))
+            sa.select(parts.c.id, parts.c.object_id, parts.c.points, parts.c.shape_distribution).where(
+                parts.c.object_id.in_(chunk)
+            )
         ).all()
-        gripper_of_part = {int(r.id): r.gripper for r in rows}
         object_of_part = {int(r.id): int(r.object_id) for r in rows}
         for r in rows:
             points = packing.unpack_points(r.points)
             histogram = packing.unpack_shape_distribution(r.shape_distribution)
-            values = {
-                "points": packing.pack_points(points) if upgrading else _zlib_points(points),
-                "shape_distribution": _d2_value(histogram)
-                if upgrading
-                else histogram.astype("<f8").tobytes(),
-            }
+            if upgrading:
+                values = {"points": packing.pack_points(points), "shape_distribution": _d2_value(histogram)}
+            else:
+                values = {
+                    "points": _zlib_points(points),
+                    "shape_distribution": histogram.astype("<f8").tobytes(),
+                }
             connection.execute(sa.update(parts).where(parts.c.id == r.id).values(**values))
         if not rows:
             continue
         normals = {object_id: _face_normals(connection, object_id) for object_id in chunk}
         found = connection.execute(
-            sa.select(blocks.c.first_grasp_id, blocks.c.part_id, blocks.c.gripper, blocks.c.data).where(
-                blocks.c.part_id.in_(list(gripper_of_part))
+            sa.select(blocks.c.first_grasp_id, blocks.c.part_id, blocks.c.data).where(
+                blocks.c.part_id.in_(list(object_of_part))
             )
         ).all()
         for b in found:
@@ -115,11 +111,7 @@ def _repack(upgrading: bool) -> None:
                 raise RuntimeError(
                     f"grasp block {b.first_grasp_id} left its normals out, but its object has no mesh"
                 )
-            records = packing.unpack_block(b.data, face_normals=face_normals)
-            label = b.gripper if b.gripper is not None else gripper_of_part[int(b.part_id)]
-            gripper = gripper_of_label(label)
-            depth = None if gripper is None else gripper.centre_depth
-            value = packing.pack_block(records, depth, tol.ROLLS, face_normals if upgrading else None)
+            value = packing.repack_block(b.data, face_normals, leave_out=upgrading)
             connection.execute(
                 sa.update(blocks).where(blocks.c.first_grasp_id == b.first_grasp_id).values(data=value)
             )

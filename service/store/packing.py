@@ -186,6 +186,32 @@ def unpack_block(value: bytes, *, poses: bool = True, face_normals: np.ndarray |
     return records
 
 
+def repack_block(value: bytes, face_normals: np.ndarray, *, leave_out: bool) -> bytes:
+    """A block value with its normals left out (leave_out, where they are all the face normals') or put
+    back in (format 1), its other bytes as they were: poses are not recomputed (migration 0008)."""
+    _, version, rolls, k, m, depth = _BLOCK_HEADER.unpack_from(value)
+    wanted = _MESH_NORMALS if leave_out else _WITH_NORMALS
+    if version == wanted:
+        return value
+    body = lzma.decompress(value[_BLOCK_HEADER.size :], format=lzma.FORMAT_RAW, filters=_BLOCK_FILTERS)
+    split = k * _BLOCK_FIELDS[version].itemsize
+    fields = _from_planes(body[:split], _BLOCK_FIELDS[version], k)
+    records = np.zeros(k, dtype=GRASP_RECORD)
+    for name in _BLOCK_KEPT:
+        records[name] = (
+            face_normals[fields["faces"]] if name not in (fields.dtype.names or ()) else fields[name]
+        )
+    if leave_out and not _normals_of_faces(records, face_normals):
+        return value
+    out = np.zeros(k, dtype=_BLOCK_FIELDS[wanted])
+    for name in out.dtype.names or ():
+        out[name] = fields[name] if name == "pose_code" else records[name]
+    header = _BLOCK_HEADER.pack(_BLOCK_MAGIC, wanted, rolls, k, m, depth)
+    return header + lzma.compress(
+        _record_planes(out) + body[split:], format=lzma.FORMAT_RAW, filters=_BLOCK_FILTERS
+    )
+
+
 def normals_left_out(value: bytes) -> bool:
     """True when a grasp_blocks.data value left its normals out (unpack_block needs face_normals)."""
     return len(value) > 2 and value[:2] == _BLOCK_MAGIC and value[2] == _MESH_NORMALS
