@@ -68,7 +68,7 @@ def _one_mesh(service, client, path: Path, repeat: int, method: str) -> tuple[fl
     )
     query = {"exclude_object_id": body["object"]["id"], "method": method}
     kept = service.meshes
-    service.meshes = MeshCache(0)
+    service.meshes = MeshCache(0, service.settings.helper_faces)
     client.post("/transfer", files=files, data=query)  # warm-up (imports, index load)
     cold, cold_stages, _ = _measure(client, files, query, repeat)
     service.meshes = kept

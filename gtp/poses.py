@@ -58,7 +58,7 @@ def to_gripper_frame(poses: np.ndarray, points: np.ndarray) -> np.ndarray:
     return np.einsum("kji,kqj->kqi", rotation, points - origin[:, None])
 
 
-class _TriangleGrid:
+class TriangleGrid:
     """Which cells of a regular grid over the mesh's bounds some triangle's bounding box touches.
 
     A box whose axis-aligned bounds meet no touched cell meets no triangle's bounds, so it cannot
@@ -109,19 +109,27 @@ class CollisionChecker:
 
     The mesh's BVH is built once. fcl tests box against triangles, so a box wholly inside the material
     touches none: on a watertight mesh, box centres are also tested for containment. Boxes whose bounds
-    meet no triangle's bounds (_TriangleGrid) are known to be free of triangles without asking fcl.
+    meet no triangle's bounds (TriangleGrid) are known to be free of triangles without asking fcl.
     """
 
-    def __init__(self, mesh: trimesh.Trimesh):
+    def __init__(
+        self, mesh: trimesh.Trimesh, grid: TriangleGrid | None = None, bvh: fcl.BVHModel | None = None
+    ):
+        """grid, bvh: the mesh's TriangleGrid and bvh_of(mesh) when already built, else built here."""
         self.mesh = mesh
+        self._object = fcl.CollisionObject(self.bvh_of(mesh) if bvh is None else bvh, fcl.Transform())
+        self._request = fcl.CollisionRequest()
+        self._watertight = bool(mesh.is_watertight)
+        self._grid = TriangleGrid(mesh) if grid is None else grid
+
+    @staticmethod
+    def bvh_of(mesh: trimesh.Trimesh) -> fcl.BVHModel:
+        """The fcl BVH of the mesh's triangles."""
         bvh = fcl.BVHModel()
         bvh.beginModel(len(mesh.vertices), len(mesh.faces))
         bvh.addSubModel(np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64))
         bvh.endModel()
-        self._object = fcl.CollisionObject(bvh, fcl.Transform())
-        self._request = fcl.CollisionRequest()
-        self._watertight = bool(mesh.is_watertight)
-        self._grid = _TriangleGrid(mesh)
+        return bvh
 
     def collides(self, gripper: Gripper, poses: np.ndarray, *, margin: float = 0.0) -> np.ndarray:
         """(m,) bool: the gripper opened to max_opening, boxes grown by margin on every side, hits the mesh.

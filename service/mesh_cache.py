@@ -6,20 +6,31 @@ top_k, or once to /segment and again to /transfer. The preparation depends only 
 and faces and the seed, so it is kept in a least-recently-used table keyed by their sha256, bounded by
 the faces it holds (memory grows with them: measured 9 MB for a 16k-face mesh, 101 MB for 116k).
 Everything kept is only read afterwards; the segmentation's arrays are made read-only.
+
+A large mesh (helper_faces faces or more) is segmented in a helper process, one per server process,
+while the request's own thread builds the ray and collision structures: fcl and Embree hold the
+interpreter lock while they build, so only another process can overlap them (on a 116k-face scan about
+1 s of building beside 0.5 s of segmentation). The helper segments the same vertices, faces and seed with
+the same code, so the segmentation is the one the request would have computed. The helper is started by
+the first large mesh, which is prepared in-process while it starts; a helper that fails is replaced and
+the mesh is segmented in-process.
 """
 
 from __future__ import annotations
 
 import hashlib
+import multiprocessing
 import threading
 from collections import OrderedDict
 from collections.abc import Callable
+from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 
 import numpy as np
 import trimesh
 
-from gtp.poses import CollisionChecker
+from gtp.poses import CollisionChecker, TriangleGrid
 from gtp.rays import RayCaster
 from gtp.segmentation import Segmentation, segment_mesh
 from gtp.simulation import mass_properties
@@ -77,12 +88,84 @@ def _frozen(segmentation: Segmentation) -> Segmentation:
     return segmentation
 
 
+def _in_helper(
+    vertices: np.ndarray, faces: np.ndarray, seed: int
+) -> tuple[Segmentation, TriangleGrid, tuple[np.ndarray, float]]:
+    """The helper's task: the segmentation, the collision checker's grid of triangles and the mass
+    properties of the mesh of these arrays (built as gtp.meshfile builds a loaded mesh)."""
+    mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False, validate=False)
+    return segment_mesh(mesh, seed=seed), TriangleGrid(mesh), mass_properties(mesh)
+
+
+def _warm_up() -> bool:
+    """Segment a small mesh once, so the helper's first real task finds gtp imported and compiled."""
+    segment_mesh(trimesh.creation.capsule(height=0.1, radius=0.02, count=[8, 8]), seed=0)
+    return True
+
+
+class _Helper:
+    """The helper process that segments large meshes (module docstring), started on first need."""
+
+    def __init__(self) -> None:
+        self._pool: ProcessPoolExecutor | None = None
+        self._warm: Future[bool] | None = None
+        self._lock = threading.Lock()
+
+    def ready(self) -> ProcessPoolExecutor | None:
+        """The helper when it has started and warmed up; None while it starts (starting it on first call)."""
+        with self._lock:
+            if self._pool is None:
+                # spawn: a fresh interpreter, never a fork of a process with threads and open connections.
+                self._pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"))
+                self._warm = self._pool.submit(_warm_up)
+                return None
+            assert self._warm is not None
+            if not self._warm.done():
+                return None
+            if self._warm.exception() is not None:
+                self._drop()
+                return None
+            return self._pool
+
+    def failed(self) -> None:
+        """The helper broke: drop it (the next large mesh starts another)."""
+        with self._lock:
+            self._drop()
+
+    def _drop(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=False, cancel_futures=True)
+        self._pool, self._warm = None, None
+
+
+_HELPER = _Helper()
+
+
+def _prepare(mesh: trimesh.Trimesh, seed: int, helper_faces: int) -> Prepared:
+    """The mesh's Prepared: segmented in the helper while this thread builds the caster and checker when
+    the mesh has helper_faces faces or more (and the helper is up), else segmented here."""
+    pool = _HELPER.ready() if 0 < helper_faces <= len(mesh.faces) else None
+    if pool is not None:
+        try:
+            future = pool.submit(_in_helper, np.asarray(mesh.vertices), np.asarray(mesh.faces), seed)
+            caster = RayCaster(mesh)
+            bvh = CollisionChecker.bvh_of(mesh)
+            segmentation, grid, body = future.result()
+            built = {"caster": caster, "checker": CollisionChecker(mesh, grid=grid, bvh=bvh), "body": body}
+            return Prepared(_frozen(segmentation), mesh, built, threading.Lock())
+        except BrokenProcessPool:
+            _HELPER.failed()
+    return Prepared(_frozen(segment_mesh(mesh, seed=seed)), mesh, {}, threading.Lock())
+
+
 class MeshCache:
     """Prepared meshes of up to max_faces faces in all, least recently used dropped first; a mesh with
-    more faces than that is never kept, and max_faces 0 keeps nothing."""
+    more faces than that is never kept, and max_faces 0 keeps nothing. A mesh of helper_faces faces or
+    more is segmented in the helper process (module docstring); 0 never uses it."""
 
-    def __init__(self, max_faces: int):
+    def __init__(self, max_faces: int, helper_faces: int = 0):
         self.max_faces = max_faces
+        self.helper_faces = helper_faces
         self._entries: OrderedDict[str, Prepared] = OrderedDict()
         self._faces = 0
         self._lock = threading.Lock()
@@ -99,7 +182,7 @@ class MeshCache:
                 self.hits += 1
                 return found
             self.misses += 1
-        prepared = Prepared(_frozen(segment_mesh(mesh, seed=seed)), mesh, {}, threading.Lock())
+        prepared = _prepare(mesh, seed, self.helper_faces)
         if keep:
             with self._lock:
                 if key not in self._entries:

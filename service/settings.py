@@ -38,6 +38,13 @@ class Settings(BaseSettings):
         description="Faces of query meshes, in all, whose segmentation and ray/collision structures are "
         "kept for the next request with the same geometry (least recently used dropped first; 0 keeps none)",
     )
+    helper_faces: int = Field(
+        40_000,
+        ge=0,
+        description="Query meshes of this many faces or more are segmented in a helper process (one per "
+        "server process, started by the first such mesh) while the request builds their ray and collision "
+        "structures; same output, less waiting on large scans; 0 never starts it",
+    )
     grasps_per_part: int = Field(
         64, ge=0, le=1024, description="Default grasps stored per part by POST /parts"
     )

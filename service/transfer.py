@@ -268,8 +268,7 @@ def transfer_mesh(
     task: keep only grasps carrying this tag, and plan no top-up (module docstring).
     prior: the prior mean of predicted_success for every grasp, or a function of the posed grasps
     giving each one's, or None for each grasp's robust quality.
-    source_weight: in [0, 1], how much the sources' outcomes count in predicted_success beside their
-    fidelity weight (1: as gtp.knowledge has it; 0: the prior alone).
+    source_weight: in [0, 1], how much the sources' outcomes count in predicted_success (0: not at all).
     """
     if method not in METHODS:
         raise InvalidInput(f"method {method!r} is not known; use one of {', '.join(METHODS)}")
@@ -304,24 +303,20 @@ def transfer_mesh(
     carried, rejected = _pose_on_query(caster, checker, hand, landed, mu, np.random.default_rng(seed))
     clock.lap("pose")
     # The top-up does not depend on max_grasps, so fewer asked for is a subset of more asked for.
-    planned = TransferredGrasps.concatenate([])
-    if task is None:
-        planned = _top_up(
-            mesh, caster, checker, segmentation, carried, min_grasps_per_part, MIN_GRASPS_PER_RESPONSE,
-            hand, mu, seed,
-        )  # fmt: skip
+    planned = TransferredGrasps.concatenate([]) if task is not None else _top_up(
+        mesh, caster, checker, segmentation, carried, min_grasps_per_part, MIN_GRASPS_PER_RESPONSE,
+        hand, mu, seed,
+    )  # fmt: skip
     clock.lap("plan")
     prior, prior_name = _prior(prior, model, prepared, hand)
     found, rank_by = _choose(
         carried, planned, rank_by, task, max_grasps, min_grasps_per_part, prior, source_weight
     )
-    valid = len(carried.grasps)
-    faithful = int(np.sum(carried.origin == TRANSFERRED))
     return TransferOutcome(
         **{f.name: getattr(found, f.name) for f in fields(TransferredGrasps)},
-        segmentation=segmentation, matches=matches, attempted=attempted, valid=valid, faithful=faithful,
-        collision_rejected=rejected[0], jaw_rejected=rejected[1], timing_ms=clock.total(), rank_by=rank_by,
-        prior=prior_name,
+        segmentation=segmentation, matches=matches, attempted=attempted, valid=len(carried.grasps),
+        faithful=int(np.sum(carried.origin == TRANSFERRED)), collision_rejected=rejected[0],
+        jaw_rejected=rejected[1], timing_ms=clock.total(), rank_by=rank_by, prior=prior_name,
     )  # fmt: skip
 
 

@@ -73,7 +73,7 @@ class Service:
             pool_timeout_s=settings.db_pool_timeout_s,
             probe_timeout_s=settings.health_timeout_s,
         )
-        meshes = MeshCache(settings.mesh_cache_faces)
+        meshes = MeshCache(settings.mesh_cache_faces, settings.helper_faces)
         return cls(settings=settings, db=db, index=PartIndex(N_BYTES), meshes=meshes)
 
     def close(self) -> None:

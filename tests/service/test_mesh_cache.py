@@ -92,3 +92,75 @@ def test_concurrent_transfers_of_one_kept_mesh_answer_as_one_alone(make_client) 
     assert len(answers) == 2
     for answer in answers:
         assert answer["grasps"] == alone["grasps"]
+
+
+def _helper_up(timeout_s: float = 120.0) -> None:
+    """Wait until the helper process has started and warmed up (it starts on the first large mesh)."""
+    import time
+
+    from service.mesh_cache import _HELPER
+
+    deadline = time.monotonic() + timeout_s
+    while _HELPER.ready() is None:
+        assert time.monotonic() < deadline, "the helper process did not start"
+        time.sleep(0.1)
+
+
+def _same_preparation(a, b, mesh) -> None:
+    import numpy as np
+
+    from gtp.gripper import get_gripper
+
+    assert np.array_equal(a.segmentation.face_labels, b.segmentation.face_labels)
+    for p, q in zip(a.segmentation.parts, b.segmentation.parts, strict=True):
+        assert p.points.tobytes() == q.points.tobytes()
+        assert p.superquadric.shape.tobytes() == q.superquadric.shape.tobytes()
+        assert p.superquadric.scale.tobytes() == q.superquadric.scale.tobytes()
+    rng = np.random.default_rng(0)
+    poses = np.tile(np.eye(4), (200, 1, 1))
+    poses[:, :3, 3] = rng.uniform(mesh.bounds[0] - 0.05, mesh.bounds[1] + 0.05, size=(200, 3))
+    gripper = get_gripper()
+    assert np.array_equal(a.checker.collides(gripper, poses), b.checker.collides(gripper, poses))
+    assert a.caster.first_hits(poses[:, :3, 3], np.tile([0.0, 0.0, 1.0], (200, 1)))[1].tobytes() == (
+        b.caster.first_hits(poses[:, :3, 3], np.tile([0.0, 0.0, 1.0], (200, 1)))[1].tobytes()
+    )
+    assert a.body[1] == b.body[1] and a.body[0].tobytes() == b.body[0].tobytes()
+
+
+def test_a_large_mesh_is_segmented_in_the_helper_process_with_the_same_result() -> None:
+    mesh = sm.dumbbell()
+    alone = MeshCache(0).prepare(mesh, 0)  # in-process
+    cache = MeshCache(0, helper_faces=len(mesh.faces))  # this mesh counts as large
+    first = cache.prepare(mesh, 0)  # starts the helper, and does not wait for it
+    assert "checker" not in first._built
+    _helper_up()
+    helped = cache.prepare(mesh, 0)
+    assert "checker" in helped._built  # built here while the helper segmented
+    _same_preparation(alone, helped, mesh)
+    _same_preparation(alone, first, mesh)
+    # Smaller meshes never go to the helper.
+    import trimesh
+
+    small = trimesh.creation.box(extents=(0.04, 0.05, 0.06))
+    assert len(small.faces) < len(mesh.faces)
+    assert "checker" not in cache.prepare(small, 0)._built
+
+
+def test_a_helper_that_dies_loses_nothing_and_is_replaced() -> None:
+    from service.mesh_cache import _HELPER
+
+    mesh = sm.dumbbell()
+    alone = MeshCache(0).prepare(mesh, 0)
+    cache = MeshCache(0, helper_faces=1)
+    cache.prepare(mesh, 0)
+    _helper_up()
+    pool = _HELPER.ready()
+    assert pool is not None
+    for process in list(pool._processes.values()):  # the helper is killed, as by the OOM killer
+        process.kill()
+        process.join()
+    after = cache.prepare(mesh, 0)  # segmented in-process instead
+    _same_preparation(alone, after, mesh)
+    cache.prepare(mesh, 0)  # a new helper starts
+    _helper_up()
+    _same_preparation(alone, cache.prepare(mesh, 0), mesh)
