@@ -11,29 +11,28 @@ A large mesh (helper_faces faces or more) is segmented in a helper process, one 
 while the request's own thread builds the ray and collision structures: fcl and Embree hold the
 interpreter lock while they build, so only another process can overlap them (on a 116k-face scan about
 1 s of building beside 0.5 s of segmentation). The helper segments the same vertices, faces and seed with
-the same code, so the segmentation is the one the request would have computed. The helper is started by
-the first large mesh, which is prepared in-process while it starts; a helper that fails is replaced and
-the mesh is segmented in-process.
+the same code, so the segmentation is the one the request would have computed (service.helper). The
+helper is started by the first large mesh, which is prepared in-process while it starts, as is a large
+mesh that comes while the helper is busy with another; a helper that fails is replaced and the mesh is
+segmented in-process.
 """
 
 from __future__ import annotations
 
 import hashlib
-import multiprocessing
 import threading
 from collections import OrderedDict
 from collections.abc import Callable
-from concurrent.futures import Future, ProcessPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 
 import numpy as np
 import trimesh
 
-from gtp.poses import CollisionChecker, TriangleGrid
+from gtp.poses import CollisionChecker
 from gtp.rays import RayCaster
 from gtp.segmentation import Segmentation, segment_mesh
 from gtp.simulation import mass_properties
+from service.helper import Helper, HelperFailed
 
 
 @dataclass(frozen=True)
@@ -88,74 +87,31 @@ def _frozen(segmentation: Segmentation) -> Segmentation:
     return segmentation
 
 
-def _in_helper(
-    vertices: np.ndarray, faces: np.ndarray, seed: int
-) -> tuple[Segmentation, TriangleGrid, tuple[np.ndarray, float]]:
-    """The helper's task: the segmentation, the collision checker's grid of triangles and the mass
-    properties of the mesh of these arrays (built as gtp.meshfile builds a loaded mesh)."""
-    mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False, validate=False)
-    return segment_mesh(mesh, seed=seed), TriangleGrid(mesh), mass_properties(mesh)
-
-
-def _warm_up() -> bool:
-    """Segment a small mesh once, so the helper's first real task finds gtp imported and compiled."""
-    segment_mesh(trimesh.creation.capsule(height=0.1, radius=0.02, count=[8, 8]), seed=0)
-    return True
-
-
-class _Helper:
-    """The helper process that segments large meshes (module docstring), started on first need."""
-
-    def __init__(self) -> None:
-        self._pool: ProcessPoolExecutor | None = None
-        self._warm: Future[bool] | None = None
-        self._lock = threading.Lock()
-
-    def ready(self) -> ProcessPoolExecutor | None:
-        """The helper when it has started and warmed up; None while it starts (starting it on first call)."""
-        with self._lock:
-            if self._pool is None:
-                # spawn: a fresh interpreter, never a fork of a process with threads and open connections.
-                self._pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"))
-                self._warm = self._pool.submit(_warm_up)
-                return None
-            assert self._warm is not None
-            if not self._warm.done():
-                return None
-            if self._warm.exception() is not None:
-                self._drop()
-                return None
-            return self._pool
-
-    def failed(self) -> None:
-        """The helper broke: drop it (the next large mesh starts another)."""
-        with self._lock:
-            self._drop()
-
-    def _drop(self) -> None:
-        if self._pool is not None:
-            self._pool.shutdown(wait=False, cancel_futures=True)
-        self._pool, self._warm = None, None
-
-
-_HELPER = _Helper()
+_HELPER = Helper()
 
 
 def _prepare(mesh: trimesh.Trimesh, seed: int, helper_faces: int) -> Prepared:
     """The mesh's Prepared: segmented in the helper while this thread builds the caster and checker when
-    the mesh has helper_faces faces or more (and the helper is up), else segmented here."""
-    pool = _HELPER.ready() if 0 < helper_faces <= len(mesh.faces) else None
-    if pool is not None:
+    the mesh has helper_faces faces or more and the helper is up and idle, else segmented here."""
+    if 0 < helper_faces <= len(mesh.faces) and _HELPER.try_acquire():
         try:
-            future = pool.submit(_in_helper, np.asarray(mesh.vertices), np.asarray(mesh.faces), seed)
-            caster = RayCaster(mesh)
-            bvh = CollisionChecker.bvh_of(mesh)
-            segmentation, grid, body = future.result()
-            built = {"caster": caster, "checker": CollisionChecker(mesh, grid=grid, bvh=bvh), "body": body}
-            return Prepared(_frozen(segmentation), mesh, built, threading.Lock())
-        except BrokenProcessPool:
-            _HELPER.failed()
+            return _prepare_beside(mesh, seed)
+        except HelperFailed:
+            pass  # prepared here instead: nothing is lost but the time
+        finally:
+            _HELPER.release()
     return Prepared(_frozen(segment_mesh(mesh, seed=seed)), mesh, {}, threading.Lock())
+
+
+def _prepare_beside(mesh: trimesh.Trimesh, seed: int) -> Prepared:
+    """Prepared with the helper segmenting (and building the grid and mass properties) while this
+    thread builds the Embree scene and the fcl BVH."""
+    _HELPER.send(np.asarray(mesh.vertices), np.asarray(mesh.faces), seed)  # all sent before building
+    caster = RayCaster(mesh)
+    bvh = CollisionChecker.bvh_of(mesh)
+    segmentation, grid, body = _HELPER.answer()
+    built = {"caster": caster, "checker": CollisionChecker(mesh, grid=grid, bvh=bvh), "body": body}
+    return Prepared(_frozen(segmentation), mesh, built, threading.Lock())
 
 
 class MeshCache:

@@ -101,9 +101,10 @@ def _helper_up(timeout_s: float = 120.0) -> None:
     from service.mesh_cache import _HELPER
 
     deadline = time.monotonic() + timeout_s
-    while _HELPER.ready() is None:
+    while not _HELPER.try_acquire():
         assert time.monotonic() < deadline, "the helper process did not start"
         time.sleep(0.1)
+    _HELPER.release()
 
 
 def _same_preparation(a, b, mesh) -> None:
@@ -121,13 +122,17 @@ def _same_preparation(a, b, mesh) -> None:
     poses[:, :3, 3] = rng.uniform(mesh.bounds[0] - 0.05, mesh.bounds[1] + 0.05, size=(200, 3))
     gripper = get_gripper()
     assert np.array_equal(a.checker.collides(gripper, poses), b.checker.collides(gripper, poses))
-    assert a.caster.first_hits(poses[:, :3, 3], np.tile([0.0, 0.0, 1.0], (200, 1)))[1].tobytes() == (
-        b.caster.first_hits(poses[:, :3, 3], np.tile([0.0, 0.0, 1.0], (200, 1)))[1].tobytes()
+    up = np.tile([0.0, 0.0, 1.0], (200, 1))
+    assert (
+        a.caster.first_hits(poses[:, :3, 3], up)[1].tobytes()
+        == b.caster.first_hits(poses[:, :3, 3], up)[1].tobytes()
     )
     assert a.body[1] == b.body[1] and a.body[0].tobytes() == b.body[0].tobytes()
 
 
 def test_a_large_mesh_is_segmented_in_the_helper_process_with_the_same_result() -> None:
+    import trimesh
+
     mesh = sm.dumbbell()
     alone = MeshCache(0).prepare(mesh, 0)  # in-process
     cache = MeshCache(0, helper_faces=len(mesh.faces))  # this mesh counts as large
@@ -139,14 +144,15 @@ def test_a_large_mesh_is_segmented_in_the_helper_process_with_the_same_result() 
     _same_preparation(alone, helped, mesh)
     _same_preparation(alone, first, mesh)
     # Smaller meshes never go to the helper.
-    import trimesh
-
     small = trimesh.creation.box(extents=(0.04, 0.05, 0.06))
     assert len(small.faces) < len(mesh.faces)
     assert "checker" not in cache.prepare(small, 0)._built
 
 
 def test_a_helper_that_dies_loses_nothing_and_is_replaced() -> None:
+    import os
+    import signal
+
     from service.mesh_cache import _HELPER
 
     mesh = sm.dumbbell()
@@ -154,13 +160,37 @@ def test_a_helper_that_dies_loses_nothing_and_is_replaced() -> None:
     cache = MeshCache(0, helper_faces=1)
     cache.prepare(mesh, 0)
     _helper_up()
-    pool = _HELPER.ready()
-    assert pool is not None
-    for process in list(pool._processes.values()):  # the helper is killed, as by the OOM killer
-        process.kill()
-        process.join()
-    after = cache.prepare(mesh, 0)  # segmented in-process instead
+    os.kill(_HELPER.pid, signal.SIGKILL)  # the helper is killed, as by the OOM killer
+    after = cache.prepare(mesh, 0)  # prepared in-process instead
+    assert "checker" not in after._built
     _same_preparation(alone, after, mesh)
-    cache.prepare(mesh, 0)  # a new helper starts
-    _helper_up()
-    _same_preparation(alone, cache.prepare(mesh, 0), mesh)
+    _helper_up()  # a new helper started
+    helped = cache.prepare(mesh, 0)
+    assert "checker" in helped._built
+    _same_preparation(alone, helped, mesh)
+
+
+def test_a_script_without_a_main_guard_is_not_run_again_by_the_helper(tmp_path) -> None:
+    """The helper is a plain subprocess: an embedding script without `if __name__ == "__main__"` runs once."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    marker = tmp_path / "runs.txt"
+    script = tmp_path / "embed.py"
+    script.write_text(
+        "import sys, time\n"
+        f"sys.path.insert(0, {str(Path(__file__).parent)!r})\n"
+        "import sample_meshes as sm\n"
+        "from service.mesh_cache import MeshCache, _HELPER\n"
+        f"open({str(marker)!r}, 'a').write('run\\n')\n"
+        "cache = MeshCache(0, helper_faces=1)\n"
+        "cache.prepare(sm.dumbbell(), 0)\n"
+        "while not _HELPER.try_acquire():\n"
+        "    time.sleep(0.1)\n"
+        "_HELPER.release()\n"
+        "assert 'checker' in cache.prepare(sm.dumbbell(), 0)._built\n"
+    )
+    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert marker.read_text() == "run\n"
