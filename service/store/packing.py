@@ -261,6 +261,8 @@ def decimals_of(values: np.ndarray) -> np.ndarray:
     0.97 stored as float32 comes back as 0.97, not 0.9700000286102295; NaN stays NaN.
     """
     values = np.asarray(values, dtype=np.float32)
+    if np.isnan(values).all():  # normals a block left out, read without the mesh (transfer)
+        return np.full(values.shape, np.nan)
     return np.array([float(str(v)) for v in values.ravel()], dtype=np.float64).reshape(values.shape)
 
 
