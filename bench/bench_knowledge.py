@@ -344,6 +344,13 @@ def top_sets(
         sets["transfer, model"] = transfer_mesh(
             service, query.mesh, rank_by="predicted_success", prior=prior, source_weight=0.0, **common
         )
+        # Both pooled, all by the model alone: the N best of the transfer's 5N best (model alone) and the
+        # same 2N planned grasps.
+        by_model = transfer_mesh(service, query.mesh, rank_by="predicted_success", prior=prior,
+                                 source_weight=0.0, **{**common, "max_grasps": 5 * top})  # fmt: skip
+        predicted = np.concatenate([by_model.predicted_success, planned_predicted])
+        order = np.argsort(-predicted, kind="stable")[:top]
+        sets["pooled, model"] = SimpleNamespace(pose=np.concatenate([by_model.pose, more.pose])[order])
     return sets
 
 
@@ -496,7 +503,11 @@ def experiment(
     service, queries: list[Query], test: ShakeTest, top: int, fresh_trials: int, per_part: int,
     prior: str = "robust",
 ) -> None:  # fmt: skip
-    learned = ("planned, model", "transfer + planned", "transfer, model") if prior == "learned" else ()
+    learned = (
+        ("planned, model", "transfer + planned", "transfer, model", "pooled, model")
+        if prior == "learned"
+        else ()
+    )
     names = ("predicted", "quality", "planned", *learned)
     rows, outcomes = [], {n: [] for n in names}
     best_other, top_other, seconds, runs, seen = [], [], 0.0, 0, {}
