@@ -143,9 +143,13 @@ class Helper:
 
     def _start(self) -> None:
         self._ready.clear()
-        process = subprocess.Popen(
-            [sys.executable, "-m", "service.helper"], stdin=subprocess.PIPE, stdout=subprocess.PIPE
-        )
+        try:
+            process = subprocess.Popen(
+                [sys.executable, "-m", "service.helper"], stdin=subprocess.PIPE, stdout=subprocess.PIPE
+            )
+        except (OSError, ValueError):  # no interpreter to start (an embedded one): never use a helper
+            self._failed_starts = MAX_FAILED_STARTS
+            return
         self._process = process
         threading.Thread(target=self._await_ready, args=(process,), daemon=True).start()
 

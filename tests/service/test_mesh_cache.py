@@ -194,3 +194,14 @@ def test_a_script_without_a_main_guard_is_not_run_again_by_the_helper(tmp_path) 
     done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     assert marker.read_text() == "run\n"
+
+
+def test_without_an_interpreter_to_start_the_helper_every_mesh_is_prepared_in_process(monkeypatch) -> None:
+    import sys
+
+    from service.helper import Helper
+
+    monkeypatch.setattr(sys, "executable", "/nonexistent/python")
+    helper = Helper()
+    assert not helper.try_acquire() and not helper.try_acquire()  # no error, and no helper
+    assert helper.pid is None
