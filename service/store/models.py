@@ -109,7 +109,8 @@ class PartRow(Base):
 
 class GraspBlockRow(Base):
     """Grasps stored together for one part (one ingest, or one import's grasps of the part): their ids
-    are first_grasp_id .. first_grasp_id + n_grasps - 1, their records one packed value (packing.pack_block).
+    are first_grasp_id .. first_grasp_id + n_grasps - 1, their records one packed value (packing.pack_block),
+    without the normals when they are the kept mesh's face normals (repositories.FaceNormals gives them back).
 
     own_gripper (the `gripper` column): set only for grasps imported for another gripper than their
     part's were planned for; null means the part's.
