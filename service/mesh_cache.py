@@ -107,8 +107,12 @@ def _prepare_beside(mesh: trimesh.Trimesh, seed: int) -> Prepared:
     """Prepared with the helper segmenting (and building the grid and mass properties) while this
     thread builds the Embree scene and the fcl BVH."""
     _HELPER.send(np.asarray(mesh.vertices), np.asarray(mesh.faces), seed)  # all sent before building
-    caster = RayCaster(mesh)
-    bvh = CollisionChecker.bvh_of(mesh)
+    try:
+        caster = RayCaster(mesh)
+        bvh = CollisionChecker.bvh_of(mesh)
+    except BaseException:
+        _HELPER.stop()  # its answer, never read, would be taken for the next task's
+        raise
     segmentation, grid, body = _HELPER.answer()
     built = {"caster": caster, "checker": CollisionChecker(mesh, grid=grid, bvh=bvh), "body": body}
     return Prepared(_frozen(segmentation), mesh, built, threading.Lock())

@@ -205,3 +205,24 @@ def test_without_an_interpreter_to_start_the_helper_every_mesh_is_prepared_in_pr
     helper = Helper()
     assert not helper.try_acquire() and not helper.try_acquire()  # no error, and no helper
     assert helper.pid is None
+
+
+def test_a_request_that_fails_while_the_helper_works_leaves_no_answer_for_the_next(monkeypatch) -> None:
+    import service.mesh_cache as mc
+
+    mesh, other = sm.dumbbell(), sm.capsule()
+    cache = MeshCache(0, helper_faces=1)
+    cache.prepare(mesh, 0)
+    _helper_up()
+
+    def broken(_mesh):
+        raise MemoryError("no room for the BVH")
+
+    with monkeypatch.context() as patch:
+        patch.setattr(mc.CollisionChecker, "bvh_of", staticmethod(broken))
+        with pytest.raises(MemoryError):
+            cache.prepare(mesh, 0)  # the helper was sent the dumbbell, and is never asked for its answer
+    _helper_up()
+    _same_preparation(
+        MeshCache(0).prepare(other, 0), cache.prepare(other, 0), other
+    )  # the capsule's, not the dumbbell's
