@@ -65,12 +65,7 @@ def _object_chunks(connection: sa.Connection) -> Iterator[list[int]]:
 
 def _face_normals(connection: sa.Connection, object_id: int) -> np.ndarray | None:
     value = connection.execute(sa.select(objects.c.mesh).where(objects.c.id == object_id)).scalar()
-    if value is None:
-        return None
-    mesh = meshpack.unpack_mesh(value)
-    if mesh.vertices is None or mesh.faces is None:
-        return None
-    return packing.face_normals_of(mesh.vertices, mesh.faces)
+    return packing.kept_face_normals(None if value is None else meshpack.unpack_mesh(value))
 
 
 def _repack(upgrading: bool) -> None:
@@ -128,8 +123,7 @@ def _d2_value(histogram: np.ndarray) -> bytes:
 
 def _zlib_points(points: np.ndarray) -> bytes:
     """A parts.points value as revision 0007 wrote it: zlib of the byte planes by coordinate."""
-    by_coordinate = np.ascontiguousarray(np.asarray(points, dtype="<f4").reshape(-1, 3).T).reshape(-1)
-    return zlib.compress(by_coordinate.view(np.uint8).reshape(-1, 4).T.tobytes(), 9)
+    return zlib.compress(packing.point_planes(points), 9)
 
 
 def upgrade() -> None:

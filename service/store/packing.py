@@ -23,6 +23,7 @@ from __future__ import annotations
 import lzma
 import struct
 import zlib
+from dataclasses import dataclass
 
 import numpy as np
 import trimesh
@@ -30,6 +31,7 @@ import trimesh
 from gtp.poses import poses_from_contacts, roll_angles
 from gtp.registration import MAX_ALIGN_POINTS, subsample
 from gtp.similarity import D2_BINS
+from service.store import meshpack
 
 GRASP_RECORD = np.dtype(
     [
@@ -125,7 +127,6 @@ def pack_block(
     normals are left out when every grasp's are exactly those of its faces.
     """
     records = np.ascontiguousarray(records, dtype=GRASP_RECORD)
-    k = len(records)
     if not 0 < rolls < POSE_NONE:
         raise ValueError(f"{rolls} rolls; a block codes 1 to {POSE_NONE - 1}")
     posed = ~np.isnan(records["pose"]).any(axis=(1, 2))
@@ -135,16 +136,11 @@ def pack_block(
         match = found.all(axis=(2, 3)) & posed[:, None]
         codes = np.where(match.any(axis=1), match.argmax(axis=1), codes).astype(np.uint8)
     version = _MESH_NORMALS if _normals_of_faces(records, face_normals) else _WITH_NORMALS
-    fields = np.zeros(k, dtype=_BLOCK_FIELDS[version])
-    for name in fields.dtype.names or ():
-        if name != "pose_code":
-            fields[name] = records[name]
-    fields["pose_code"] = codes
     kept = np.ascontiguousarray(records["pose"][codes == POSE_KEPT], dtype="<f4")
     depth = np.nan if centre_depth is None else float(centre_depth)
-    header = _BLOCK_HEADER.pack(_BLOCK_MAGIC, version, rolls, k, len(kept), depth)
-    body = _record_planes(fields) + _record_planes(kept.reshape(len(kept), 12))
-    return header + lzma.compress(body, format=lzma.FORMAT_RAW, filters=_BLOCK_FILTERS)
+    return _close_block(
+        version, rolls, depth, records, codes, len(kept), _record_planes(kept.reshape(-1, 12))
+    )
 
 
 def unpack_block(value: bytes, *, poses: bool = True, face_normals: np.ndarray | None = None) -> np.ndarray:
@@ -155,6 +151,58 @@ def unpack_block(value: bytes, *, poses: bool = True, face_normals: np.ndarray |
     left its normals out gets them from there, and NaN normals without them (for readers that do not
     report normals, such as transfer).
     """
+    block = _open_block(value)
+    records = block.records(face_normals)
+    if poses:
+        codes = block.fields["pose_code"]
+        kept = codes == POSE_KEPT
+        records["pose"][kept] = _from_planes(block.kept_poses, np.dtype(("<f4", (3, 4))), block.m)
+        rolled = np.flatnonzero(codes < block.rolls)
+        if len(rolled):
+            every = _rolled_poses(records["contacts"], block.depth, block.rolls)  # all k, as packed
+            records["pose"][rolled] = every[rolled, codes[rolled]]
+    return records
+
+
+def repack_block(value: bytes, face_normals: np.ndarray, *, leave_out: bool) -> bytes:
+    """A block value with its normals left out (leave_out, where they are all the face normals') or put
+    back in (format 1), its other bytes as they were: poses are not recomputed (migration 0008)."""
+    block = _open_block(value)
+    wanted = _MESH_NORMALS if leave_out else _WITH_NORMALS
+    if block.version == wanted:
+        return value
+    records = block.records(face_normals)
+    if leave_out and not _normals_of_faces(records, face_normals):
+        return value
+    codes = block.fields["pose_code"]
+    return _close_block(wanted, block.rolls, block.depth, records, codes, block.m, block.kept_poses)
+
+
+@dataclass(frozen=True)
+class _OpenBlock:
+    """A block value decoded up to its records' fields and the kept poses' byte planes."""
+
+    version: int
+    rolls: int
+    m: int  # poses kept as they are
+    depth: float
+    fields: np.ndarray  # (k,) _BLOCK_FIELDS[version]
+    kept_poses: bytes  # byte planes of the (m, 3, 4) float32 kept poses
+
+    def records(self, face_normals: np.ndarray | None) -> np.ndarray:
+        """(k,) GRASP_RECORD of the fields, poses NaN; normals left out from face_normals (NaN without)."""
+        records = np.zeros(len(self.fields), dtype=GRASP_RECORD)
+        for name in self.fields.dtype.names or ():
+            if name != "pose_code":
+                records[name] = self.fields[name]
+        if self.version == _MESH_NORMALS:
+            records["normals"] = np.nan if face_normals is None else face_normals[records["faces"]]
+        records["pose"] = np.nan
+        return records
+
+
+def _open_block(value: bytes) -> _OpenBlock:
+    """The decoded block value (pack_block), checked against its header."""
     if len(value) < _BLOCK_HEADER.size or value[:2] != _BLOCK_MAGIC:
         raise ValueError(f"not a block of grasps (it starts {value[:2]!r}, not {_BLOCK_MAGIC!r})")
     _, version, rolls, k, m, depth = _BLOCK_HEADER.unpack_from(value)
@@ -167,54 +215,32 @@ def unpack_block(value: bytes, *, poses: bool = True, face_normals: np.ndarray |
     split = k * dtype.itemsize
     if len(body) != split + m * 48:
         raise ValueError(f"a block of grasps of {len(body)} bytes where its header says {split + m * 48}")
-    fields = _from_planes(body[:split], dtype, k)
-    records = np.zeros(k, dtype=GRASP_RECORD)
-    for name in dtype.names or ():
-        if name != "pose_code":
-            records[name] = fields[name]
-    if version == _MESH_NORMALS:
-        records["normals"] = np.nan if face_normals is None else face_normals[records["faces"]]
-    records["pose"] = np.nan
-    if poses:
-        codes = fields["pose_code"]
-        kept = codes == POSE_KEPT
-        records["pose"][kept] = _from_planes(body[split:], np.dtype(("<f4", (3, 4))), m)
-        rolled = np.flatnonzero(codes < rolls)
-        if len(rolled):
-            every = _rolled_poses(records["contacts"], depth, rolls)  # all k, as packed
-            records["pose"][rolled] = every[rolled, codes[rolled]]
-    return records
+    return _OpenBlock(version, rolls, m, depth, _from_planes(body[:split], dtype, k), body[split:])
 
 
-def repack_block(value: bytes, face_normals: np.ndarray, *, leave_out: bool) -> bytes:
-    """A block value with its normals left out (leave_out, where they are all the face normals') or put
-    back in (format 1), its other bytes as they were: poses are not recomputed (migration 0008)."""
-    _, version, rolls, k, m, depth = _BLOCK_HEADER.unpack_from(value)
-    wanted = _MESH_NORMALS if leave_out else _WITH_NORMALS
-    if version == wanted:
-        return value
-    body = lzma.decompress(value[_BLOCK_HEADER.size :], format=lzma.FORMAT_RAW, filters=_BLOCK_FILTERS)
-    split = k * _BLOCK_FIELDS[version].itemsize
-    fields = _from_planes(body[:split], _BLOCK_FIELDS[version], k)
-    records = np.zeros(k, dtype=GRASP_RECORD)
-    for name in _BLOCK_KEPT:
-        records[name] = (
-            face_normals[fields["faces"]] if name not in (fields.dtype.names or ()) else fields[name]
-        )
-    if leave_out and not _normals_of_faces(records, face_normals):
-        return value
-    out = np.zeros(k, dtype=_BLOCK_FIELDS[wanted])
-    for name in out.dtype.names or ():
-        out[name] = fields[name] if name == "pose_code" else records[name]
-    header = _BLOCK_HEADER.pack(_BLOCK_MAGIC, wanted, rolls, k, m, depth)
-    return header + lzma.compress(
-        _record_planes(out) + body[split:], format=lzma.FORMAT_RAW, filters=_BLOCK_FILTERS
-    )
+def _close_block(
+    version: int, rolls: int, depth: float, records: np.ndarray, codes: np.ndarray, m: int, kept_poses: bytes
+) -> bytes:
+    """The block value of the records' fields of this format version, their pose codes and the byte
+    planes of the m poses kept as they are."""
+    fields = np.zeros(len(records), dtype=_BLOCK_FIELDS[version])
+    for name in fields.dtype.names or ():
+        fields[name] = codes if name == "pose_code" else records[name]
+    header = _BLOCK_HEADER.pack(_BLOCK_MAGIC, version, rolls, len(records), m, depth)
+    body = _record_planes(fields) + kept_poses
+    return header + lzma.compress(body, format=lzma.FORMAT_RAW, filters=_BLOCK_FILTERS)
 
 
 def normals_left_out(value: bytes) -> bool:
     """True when a grasp_blocks.data value left its normals out (unpack_block needs face_normals)."""
     return len(value) > 2 and value[:2] == _BLOCK_MAGIC and value[2] == _MESH_NORMALS
+
+
+def kept_face_normals(mesh: meshpack.StoredMesh | None) -> np.ndarray | None:
+    """face_normals_of an object's kept mesh (as decoded from objects.mesh); None without one."""
+    if mesh is None or mesh.vertices is None or mesh.faces is None:
+        return None
+    return face_normals_of(mesh.vertices, mesh.faces)
 
 
 def face_normals_of(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -288,11 +314,15 @@ _POINTS_MAGIC = b"gp\x01"
 
 
 def pack_points(points: np.ndarray) -> bytes:
-    """The parts.points value of (n, 3) float32 points: their bytes by coordinate (all x, all y, all z),
-    split into byte planes (the high bytes of nearby points repeat), in one LZMA2 stream; lossless."""
+    """The parts.points value of (n, 3) float32 points: their point_planes in one LZMA2 stream; lossless."""
+    return _POINTS_MAGIC + lzma.compress(point_planes(points), format=lzma.FORMAT_RAW, filters=_BLOCK_FILTERS)
+
+
+def point_planes(points: np.ndarray) -> bytes:
+    """The (n, 3) float32 points' bytes by coordinate (all x, all y, all z), split into byte planes (the
+    high bytes of nearby points repeat): what a parts.points value compresses, in any of its formats."""
     by_coordinate = np.ascontiguousarray(np.asarray(points, dtype="<f4").reshape(-1, 3).T).reshape(-1)
-    planes = by_coordinate.view(np.uint8).reshape(-1, 4).T
-    return _POINTS_MAGIC + lzma.compress(planes.tobytes(), format=lzma.FORMAT_RAW, filters=_BLOCK_FILTERS)
+    return by_coordinate.view(np.uint8).reshape(-1, 4).T.tobytes()
 
 
 def unpack_points(value: bytes) -> np.ndarray:

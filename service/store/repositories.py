@@ -272,11 +272,7 @@ class FaceNormals:
     def of_object(self, object_id: int) -> np.ndarray | None:
         """(f, 3) float32 of the object's kept mesh; None when it has none."""
         if object_id not in self._by_object:
-            stored = stored_mesh(self._session, object_id)
-            normals = None
-            if stored is not None and stored.vertices is not None and stored.faces is not None:
-                normals = packing.face_normals_of(stored.vertices, stored.faces)
-            self._by_object[object_id] = normals
+            self._by_object[object_id] = packing.kept_face_normals(stored_mesh(self._session, object_id))
         return self._by_object[object_id]
 
     def of_block(self, object_id: int, value: bytes) -> np.ndarray | None:
