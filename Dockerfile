@@ -3,12 +3,12 @@ FROM python:3.11-slim
 # libgl/libglib are not needed: gtp draws in the browser (plotly.js), never on the server. Embree ships
 # inside the embreex wheel.
 WORKDIR /app
-COPY pyproject.toml README.md LICENSE alembic.ini ./
+COPY pyproject.toml constraints.txt README.md LICENSE alembic.ini ./
 COPY gtp ./gtp
 COPY service ./service
 COPY migrations ./migrations
 # Editable, as `make setup` does: the migrations and alembic.ini are read from /app.
-RUN pip install --no-cache-dir -e .
+RUN pip install --no-cache-dir -c constraints.txt -e .
 # Compile the superquadric solver and the bit count once into numba's cache beside the modules.
 RUN python -c "from gtp import fitting_lm, similarity; fitting_lm.warm_up(); similarity.warm_up()"
 

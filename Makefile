@@ -16,13 +16,14 @@ $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 
 # The runtime: what `gtp serve` needs, no dev tools.
-$(BIN)/gtp: pyproject.toml | $(BIN)/python
-	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e .
+# constraints.txt pins the numeric libraries, so every install gives the same numbers.
+$(BIN)/gtp: pyproject.toml constraints.txt | $(BIN)/python
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check -c constraints.txt -e .
 	touch $@
 
 # The dev tools on top (re-made whenever pyproject.toml changes).
-$(VENV)/.dev: pyproject.toml $(BIN)/gtp
-	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e '.[dev]'
+$(VENV)/.dev: pyproject.toml constraints.txt $(BIN)/gtp
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check -c constraints.txt -e '.[dev]'
 	touch $@
 
 setup: $(BIN)/gtp

@@ -18,7 +18,12 @@
    simulated once) and never on the stored trials' seeds. Pooled fresh success per set with two standard
    errors: by trial (binomial, sqrt(p(1-p)/trials)) and by grasp (sd of the per-grasp rates / sqrt(grasps),
    the honest one: a grasp's F trials are not independent evidence about the ranking). Also how often the
-   best-predicted grasp came from another category than the query's.
+   best-predicted grasp came from another category than the query's. With --prior learned (the service's
+   default prior), transfer_mesh ranks by predicted_success over its pool (service.transfer.POOL_CARRIED:
+   the carried grasps and grasps planned on the whole query, all rated by the learned model), and three
+   more sets: the model's top N of 2N planned grasps ("planned, model"), the transfer's top N with the
+   model as prior and the sources' outcomes counted, never pooled ("sources counted", the service before
+   its pool), and the pool as this bench built it before the service did ("pooled, bench").
 3. Simulation cost per trial, and the product's ratio: seconds to N simulation-verified grasps by
    transfer (transfer time + one trial of each returned grasp in predicted order until N pass) against
    planning on the query in rounds of N and simulating in robust order until N pass.
@@ -55,7 +60,7 @@ from gtp.rays import RayCaster
 from gtp.robot_grasps import plan_robot_grasps
 from gtp.robust import RobustModel
 from gtp.simulation import ShakeTest, simulate_grasps
-from service.transfer import MIN_GRASPS_PER_PART
+from service.transfer import MIN_GRASPS_PER_PART, PLANNED
 
 MU = 0.5
 GRIPPER = ROBOTIQ_2F85
@@ -331,26 +336,20 @@ def top_sets(
         ).grasps
         order = np.argsort(-model(more), kind="stable")[:top]
         sets["planned, model"] = more.take(order)
-        # Transfer and planning pooled: the transfer's 5N best by predicted success and the same 2N
-        # planned grasps (predicted: the model alone, as a planned grasp's is in a transfer), N best.
-        pool = transfer_mesh(service, query.mesh, rank_by="predicted_success", prior=prior,
-                             **{**common, "max_grasps": 5 * top})  # fmt: skip
+        # The service's ranking before its pool: the transfer's top N by predicted success with the model
+        # as prior and the sources' outcomes counted too (a prior given as a function is never pooled).
+        sets["sources counted"] = transfer_mesh(
+            service, query.mesh, rank_by="predicted_success", prior=model, source_weight=1.0, **common
+        )
+        # The pool as this bench built it before the service did (the seventh set): the N best by the model
+        # alone of the transfer's 5N best (model alone) and the same 2N planned grasps as above.
+        by_model = transfer_mesh(service, query.mesh, rank_by="predicted_success", prior=model,
+                                 source_weight=0.0, **{**common, "max_grasps": 5 * top})  # fmt: skip
         none = np.zeros(len(more))
         planned_predicted = predicted_success(more.robust_quality, none, none, none, model(more))
-        predicted = np.concatenate([pool.predicted_success, planned_predicted])
-        order = np.argsort(-predicted, kind="stable")[:top]
-        sets["transfer + planned"] = SimpleNamespace(pose=np.concatenate([pool.pose, more.pose])[order])
-        # The transfer ranked by the model alone: the sources' own outcomes not counted (source_weight 0).
-        sets["transfer, model"] = transfer_mesh(
-            service, query.mesh, rank_by="predicted_success", prior=prior, source_weight=0.0, **common
-        )
-        # Both pooled, all by the model alone: the N best of the transfer's 5N best (model alone) and the
-        # same 2N planned grasps.
-        by_model = transfer_mesh(service, query.mesh, rank_by="predicted_success", prior=prior,
-                                 source_weight=0.0, **{**common, "max_grasps": 5 * top})  # fmt: skip
         predicted = np.concatenate([by_model.predicted_success, planned_predicted])
         order = np.argsort(-predicted, kind="stable")[:top]
-        sets["pooled, model"] = SimpleNamespace(pose=np.concatenate([by_model.pose, more.pose])[order])
+        sets["pooled, bench"] = SimpleNamespace(pose=np.concatenate([by_model.pose, more.pose])[order])
     return sets
 
 
@@ -503,11 +502,7 @@ def experiment(
     service, queries: list[Query], test: ShakeTest, top: int, fresh_trials: int, per_part: int,
     prior: str = "robust",
 ) -> None:  # fmt: skip
-    learned = (
-        ("planned, model", "transfer + planned", "transfer, model", "pooled, model")
-        if prior == "learned"
-        else ()
-    )
+    learned = ("planned, model", "sources counted", "pooled, bench") if prior == "learned" else ()
     names = ("predicted", "quality", "planned", *learned)
     rows, outcomes = [], {n: [] for n in names}
     best_other, top_other, seconds, runs, seen = [], [], 0.0, 0, {}
@@ -537,12 +532,13 @@ def experiment(
         top_other.append(float(np.mean(other)) if other else 0.0)
         shared = len({pose_key(p) for p in ranked.pose} & {pose_key(p) for p in sets["quality"].pose})
         tried = float(np.mean(ranked.source_trials > 0)) if len(ranked.pose) else 0.0
+        own = float(np.mean(ranked.origin == PLANNED)) if len(ranked.pose) else 0.0
         rows.append(
             [query.name, query.category, *(f"{query.rates[n]:.2f} ({len(sets[n].pose)})" for n in names),
-             str(shared), f"{tried:.2f}", str(categories[0] if categories else "-")]
+             str(shared), f"{tried:.2f}", f"{own:.2f}", str(categories[0] if categories else "-")]
         )  # fmt: skip
     columns = ["by predicted", "by quality", "planned", *learned]
-    table(rows, ["query", "category", *columns, "shared", "tried src", "best from"])
+    table(rows, ["query", "category", *columns, "shared", "tried src", "planned", "best from"])
     summary = {n: pooled(v) for n, v in outcomes.items()}
     for n, (rate, se_trial, se_grasp, trials, grasps) in summary.items():
         print(

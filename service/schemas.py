@@ -349,7 +349,10 @@ class TransferGraspOut(GraspOut):
 
 class TransferStats(PlanStats):
     faithful: int = Field(description="valid transferred grasps within the fidelity limits")
-    planned: int = Field(description="grasps planned on the query to top up parts that got too few")
+    planned: int = Field(
+        description="returned grasps planned on the query: top-ups of parts that got too few, and when "
+        "pooled, those that outranked carried grasps"
+    )
     collision_rejected: int = Field(description="landed grasps with no collision-free pose on the query")
     jaw_rejected: int = Field(
         description="landed grasps whose jaws, closed along the free pose, meet other material first"
@@ -362,6 +365,11 @@ class TransferStats(PlanStats):
         None,
         description="v2: the prior mean of predicted_success: 'learned' (the success model the stored trials "
         "teach, GTP_PRIOR) or 'robust_quality'",
+    )
+    pooled: bool = Field(
+        False,
+        description="v2: true when the learned success model ranked by predicted_success: grasps planned on "
+        "the whole query competed with the carried ones, every grasp rated by the model alone",
     )
     source_categories: dict[str, int] = Field(
         default_factory=dict,

@@ -69,6 +69,15 @@ POOR_FIT = 0.5
 # predicted_success when any grasp carried over (before the choice of what to return) has a source
 # with outcomes, else quality (the v1 order).
 RANK_BY = ("quality", "robust_quality", "predicted_success")
+# With the learned success model ranking by predicted success (and no task), the answer is the best
+# max_grasps of a pool, every grasp rated by the model alone: the transfer's POOL_CARRIED x max_grasps
+# best (each query part's best min_grasps_per_part among them, top-ups included) and POOL_PLANNED x
+# max_grasps grasps planned on the whole query (those whose contacts lie on one query part). The
+# sources' outcomes count through the model, which learnt from them, and not once more per grasp:
+# bench_knowledge measured this pool ahead of planning by robust quality on the catalog and on held-out
+# meshes, where counting each source's own outcomes as well was not (bench/README.md).
+POOL_CARRIED = 5
+POOL_PLANNED = 2
 
 
 @dataclass(frozen=True)
@@ -136,13 +145,15 @@ class TransferredGrasps:
     predicted_success: np.ndarray
 
     @classmethod
-    def planned(cls, robot: RobotGrasps, part: int) -> TransferredGrasps:
+    def planned(cls, robot: RobotGrasps, part: int | np.ndarray) -> TransferredGrasps:
+        """Planned grasps on a query part, or (k,) int one part per grasp."""
         k = len(robot)
         none = np.full(k, -1, dtype=np.int64)
         nan = np.full(k, np.nan)
         zero = np.zeros(k, dtype=np.int64)
         return cls(
-            robot.grasps, np.full(k, part), np.full(k, PLANNED), none, none, nan, nan, robot.pose,
+            robot.grasps, np.broadcast_to(np.asarray(part, dtype=np.int64), (k,)).copy(),
+            np.full(k, PLANNED), none, none, nan, nan, robot.pose,
             robot.robust_quality, zero, zero, _objects(k, frozenset()), _objects(k, None), nan,
         )  # fmt: skip
 
@@ -183,6 +194,8 @@ class TransferOutcome(TransferredGrasps):
     rank_by         : what ordered the grasps
     prior           : the prior mean of predicted success: 'learned' (service.success_model),
                       'robust_quality' or 'given' (transfer_mesh's prior)
+    pooled          : whether grasps planned on the whole query competed with the carried ones, all
+                      rated by the learned model (POOL_CARRIED); then no part keeps a reserved share
     attempted       : stored grasps carried over; valid: those that came out valid with a collision-free
                       pose whose jaws land on them; faithful: those valid within the fidelity limits
     collision_rejected : landed grasps with no collision-free pose on the query; jaw_rejected: those
@@ -199,6 +212,7 @@ class TransferOutcome(TransferredGrasps):
     timing_ms: dict[str, float] = field(default_factory=dict)
     rank_by: str = "quality"
     prior: str = "robust_quality"
+    pooled: bool = False
 
     @property
     def transferred(self) -> np.ndarray:
@@ -254,7 +268,7 @@ def transfer_mesh(
     rank_by: str | None = None,
     task: str | None = None,
     prior: Prior = None,
-    source_weight: float = 1.0,
+    source_weight: float | None = None,
 ) -> TransferOutcome:
     """Grasps for the mesh from the stored parts most similar to each of its parts, posed for the gripper.
 
@@ -268,7 +282,9 @@ def transfer_mesh(
     task: keep only grasps carrying this tag, and plan no top-up (module docstring).
     prior: the prior mean of predicted_success for every grasp, or a function of the posed grasps
     giving each one's, or None for each grasp's robust quality.
-    source_weight: in [0, 1], how much the sources' outcomes count in predicted_success (0: not at all).
+    source_weight: in [0, 1], how much the sources' outcomes count in predicted_success (0: not at all);
+    None for 0 when the learned model rates the grasps (it learnt from those outcomes), else 1.
+    With the learned model and rank_by predicted_success, the answer is pooled (POOL_CARRIED).
     """
     if method not in METHODS:
         raise InvalidInput(f"method {method!r} is not known; use one of {', '.join(METHODS)}")
@@ -281,13 +297,7 @@ def transfer_mesh(
     segmentation = prepared.segmentation
     clock.lap("segment")
     excluded = {int(i) for i in exclude_object_ids}
-    with service.db.read() as session:
-        shortlists = _shortlist(service, session, segmentation, top_k, method, excluded)
-        wanted = {i for s in shortlists for i, _ in s}
-        stored = repositories.source_parts(session, wanted)  # a part deleted since the shortlist is absent
-        model = _learned_model(service, session, excluded) if prior is None else None
-    # Parts deleted through another replica since the index last grew drop out of it now.
-    service.index.forget(wanted - set(stored))
+    shortlists, stored, model = _read_sources(service, segmentation, top_k, method, excluded, prior is None)
     ranked = _rank(segmentation, shortlists, stored, top_k, method, hand.max_opening)
     matches = [
         [_match_of(part, r, stored[r.part_id]) for r in rs]
@@ -307,17 +317,35 @@ def transfer_mesh(
         mesh, caster, checker, segmentation, carried, min_grasps_per_part, MIN_GRASPS_PER_RESPONSE,
         hand, mu, seed,
     )  # fmt: skip
-    clock.lap("plan")
     prior, prior_name = _prior(prior, model, prepared, hand)
-    found, rank_by = _choose(
-        carried, planned, rank_by, task, max_grasps, min_grasps_per_part, prior, source_weight
-    )
+    rank_by = _rank_by(rank_by, carried)
+    pooled = prior_name == "learned" and rank_by == "predicted_success" and task is None
+    wide = _plan_pool(mesh, caster, checker, segmentation, max_grasps, hand, mu, seed) if pooled else None
+    clock.lap("plan")
+    weight = (0.0 if prior_name == "learned" else 1.0) if source_weight is None else source_weight
+    found = _choose(carried, planned, wide, rank_by, task, max_grasps, min_grasps_per_part, prior, weight)
     return TransferOutcome(
         **{f.name: getattr(found, f.name) for f in fields(TransferredGrasps)},
         segmentation=segmentation, matches=matches, attempted=attempted, valid=len(carried.grasps),
         faithful=int(np.sum(carried.origin == TRANSFERRED)), collision_rejected=rejected[0],
         jaw_rejected=rejected[1], timing_ms=clock.total(), rank_by=rank_by, prior=prior_name,
+        pooled=pooled,
     )  # fmt: skip
+
+
+def _read_sources(
+    service: Service, segmentation: Segmentation, top_k: int, method: str, excluded: set[int], learn: bool
+) -> tuple[list[list[tuple[int, float]]], dict[int, SourcePart], SuccessModel | None]:
+    """Per query part its shortlist (_shortlist), the stored parts shortlisted (a part deleted since the
+    shortlist is absent) and, when `learn`, the success model of the objects not excluded."""
+    with service.db.read() as session:
+        shortlists = _shortlist(service, session, segmentation, top_k, method, excluded)
+        wanted = {i for s in shortlists for i, _ in s}
+        stored = repositories.source_parts(session, wanted)
+        model = _learned_model(service, session, excluded) if learn else None
+    # Parts deleted through another replica since the index last grew drop out of it now.
+    service.index.forget(wanted - set(stored))
+    return shortlists, stored, model
 
 
 def _learned_model(service: Service, session: Session, excluded: set[int]) -> SuccessModel | None:
@@ -336,25 +364,55 @@ def _prior(prior: Prior, model: SuccessModel | None, prepared: Prepared, hand: G
     return None, "robust_quality"
 
 
+def _rank_by(rank_by: str | None, carried: TransferredGrasps) -> str:
+    """rank_by, or when None predicted_success if any carried grasp's source has outcomes, else quality."""
+    if rank_by is not None:
+        return rank_by
+    return "predicted_success" if bool(np.any(carried.source_trials > 0)) else "quality"
+
+
+def _plan_pool(
+    mesh: trimesh.Trimesh,
+    caster: RayCaster,
+    checker: CollisionChecker,
+    segmentation: Segmentation,
+    max_grasps: int,
+    gripper: Gripper,
+    mu: float,
+    seed: int,
+) -> TransferredGrasps:
+    """The pool's planned grasps: POOL_PLANNED x max_grasps robot grasps planned on the whole query
+    (seeded apart from the top-up), those whose contacts lie on one query part, each assigned to it."""
+    rng = np.random.default_rng([seed, POOL_PLANNED])
+    result = plan_robot_grasps(
+        mesh, POOL_PLANNED * max_grasps, gripper, mu, rng=rng, caster=caster, checker=checker
+    )
+    part = assign_grasps(result.grasps.grasps, segmentation.face_labels)
+    return TransferredGrasps.planned(result.grasps.take(part >= 0), part[part >= 0])
+
+
 def _choose(
     carried: TransferredGrasps,
     planned: TransferredGrasps,
-    rank_by: str | None,
+    wide: TransferredGrasps | None,
+    rank_by: str,
     task: str | None,
     max_grasps: int,
     per_part: int,
-    prior: Prior = None,
-    source_weight: float = 1.0,
-) -> tuple[TransferredGrasps, str]:
-    """The grasps to return, with their predicted success, and what ordered them: rank_by, or when None
-    predicted_success if any carried grasp's source has outcomes, else quality. A task keeps only the
-    grasps carrying its tag."""
-    if rank_by is None:
-        rank_by = "predicted_success" if bool(np.any(carried.source_trials > 0)) else "quality"
+    prior: Prior,
+    source_weight: float,
+) -> TransferredGrasps:
+    """The grasps to return, with their predicted success, best first by rank_by. A task keeps only the
+    grasps carrying its tag. With `wide` (the pool's planned grasps, POOL_PLANNED), the best max_grasps
+    by predicted success of those and the carried and top-up grasps' best POOL_CARRIED x max_grasps."""
     found = _with_prediction(TransferredGrasps.concatenate([carried, planned]), prior, source_weight)
     if task is not None:
         found = found.take(np.array([task in t for t in found.tags], dtype=bool))
-    return _select(found, max_grasps, per_part, _score(found, rank_by)), rank_by
+    if wide is None:
+        return _select(found, max_grasps, per_part, _score(found, rank_by))
+    best = _select(found, POOL_CARRIED * max_grasps, per_part, _score(found, rank_by))
+    pool = TransferredGrasps.concatenate([best, _with_prediction(wide, prior, source_weight)])
+    return _select(pool, max_grasps, 0, pool.predicted_success)
 
 
 def _with_prediction(

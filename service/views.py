@@ -250,6 +250,7 @@ def transfer_view(outcome: TransferOutcome, watertight: bool) -> dict[str, Any]:
         **_category_stats(grasps),
         "rank_by": outcome.rank_by,
         "prior": outcome.prior,
+        "pooled": outcome.pooled,
     }
     return {"parts": parts, "grasps": grasps, "stats": stats, "watertight": watertight}
 

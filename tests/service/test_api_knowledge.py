@@ -392,7 +392,8 @@ def test_the_stored_trials_teach_the_prior_of_predicted_success(make_client) -> 
     after = learned.post("/transfer", files=query).json()
     plain = make_client(prior="robust_quality").post("/transfer", files=query).json()
     assert after["stats"]["prior"] == "learned" and plain["stats"]["prior"] == "robust_quality"
-    # The same grasps, each with one failed trial of its source; only the prior differs.
+    # The same grasps, each with one failed trial of its source; the learned model's rating alone counts
+    # (it learnt from those trials), against robust quality updated by that trial.
     learned_by_pose = {json.dumps(g["pose"]): g["predicted_success"] for g in after["grasps"]}
     plain_by_pose = {json.dumps(g["pose"]): g["predicted_success"] for g in plain["grasps"]}
     shared = learned_by_pose.keys() & plain_by_pose.keys()
@@ -405,3 +406,33 @@ def test_the_stored_trials_teach_the_prior_of_predicted_success(make_client) -> 
     assert predicted == sorted(predicted, reverse=True) and max(predicted) < 0.2
     unrated = learned.post("/grasps", files=query, data={"n": "10"}).json()
     assert unrated["grasps"][0]["predicted_success"] is None and unrated["stats"]["prior"] is None
+
+
+def test_with_the_learned_model_transfer_pools_carried_and_planned_grasps(make_client) -> None:
+    """Ranked by predicted success under the learned model, a transfer returns the best of its carried
+    grasps and grasps planned on the whole query, all rated by the model: each of its grasps is rated at
+    least as high as the same rank of an answer from the carried grasps alone."""
+    client = make_client()
+    query = {"mesh": ("q.stl", sm.export(sm.capsule(), "stl"))}
+    stored = [
+        store(client, grasps_per_part=16),
+        store(client, sm.dumbbell(), "dumbbell", grasps_per_part=16),
+    ]
+    for n, g in enumerate(g for s in stored for g in grasp_ids(client, s)):
+        assert post_outcome(client, g, n % 3 != 0).status_code == 201
+    form = {"max_grasps": "12"}
+    pooled = client.post("/transfer", files=query, data=form).json()
+    assert pooled["stats"]["prior"] == "learned" and pooled["stats"]["rank_by"] == "predicted_success"
+    assert pooled["stats"]["pooled"] is True and len(pooled["grasps"]) == 12
+    predicted = [g["predicted_success"] for g in pooled["grasps"]]
+    assert predicted == sorted(predicted, reverse=True)
+    carried = client.post("/transfer", files=query, data={**form, "rank_by": "quality"}).json()
+    assert carried["stats"]["pooled"] is False and len(carried["grasps"]) == 12
+    alone = sorted((g["predicted_success"] for g in carried["grasps"]), reverse=True)
+    assert all(p >= a - 1e-12 for p, a in zip(predicted, alone, strict=True))
+    # Here the model rates some planned grasps above carried ones; each holds one query part.
+    assert any(g["origin"] == "planned" for g in pooled["grasps"])
+    assert pooled["stats"]["planned"] == sum(g["origin"] == "planned" for g in pooled["grasps"])
+    assert all(0 <= g["query_part"] < len(pooled["parts"]) for g in pooled["grasps"])
+    plain = make_client(prior="robust_quality").post("/transfer", files=query, data=form).json()
+    assert plain["stats"]["pooled"] is False and plain["stats"]["prior"] == "robust_quality"
