@@ -5,8 +5,9 @@ grasps over, top up parts that got too few with grasps planned on them, and choo
 `gtp eval` calls `transfer_mesh` on the same code path as POST /transfer.
 
 Knowledge carried (gtp.knowledge): every returned grasp reports its source grasp's outcomes, a
-predicted success (a prior on the query -- the success model the stored trials teach, GTP_PRIOR=learned,
-or robust quality -- updated by the source's outcomes weighted by fidelity),
+predicted success (the success model the stored trials teach, GTP_PRIOR=learned, which ranks a pool
+of carried and planned grasps: POOL_CARRIED; or, until there is one, robust quality on the query
+updated by the source's outcomes weighted by fidelity),
 its tags (source grasp's and source part's for 'transferred' grasps; the source part's only for
 'adapted' ones, which landed too far from their source grasp for its tags to hold; none when planned)
 and the source object's category. Source parts tagged 'avoid' give no grasps, nor do source grasps
