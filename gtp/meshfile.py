@@ -256,7 +256,78 @@ def _clean(vertices: np.ndarray, faces: np.ndarray) -> tuple[trimesh.Trimesh, np
         raise MeshError("the mesh is flat (zero volume); upload a solid object, not a plane or a sheet")
 
     # Consistent winding needs networkx (a dependency): scans often have a few reversed triangles.
-    trimesh.repair.fix_normals(mesh, multibody=True)
+    _fix_normals(mesh)
     if len(mesh.faces) != len(input_faces):
         raise AssertionError("fixing normals changed the face count; input_faces would be wrong")
     return mesh, input_faces
+
+
+# A body's volume this close to zero, relative to the sum of its faces' absolute terms, is decided by
+# trimesh's own integral (rounding could give the two sums different signs).
+_VOLUME_MARGIN = 1e-6
+
+
+def _fix_normals(mesh: trimesh.Trimesh) -> None:
+    """trimesh.repair.fix_normals(mesh, multibody=True) in place, the same faces in less time when the
+    winding is already consistent (most uploads).
+
+    fix_winding then changes nothing, and fix_inversion flips every body (edge-connected set of at least 4
+    faces) that is watertight and wound on its own and whose volume is negative. Here the bodies' checks
+    and signed volumes come from one pass over all faces instead of a pass, and trimesh's full mass
+    integral, per body.
+    """
+    if not mesh.is_winding_consistent:
+        trimesh.repair.fix_normals(mesh, multibody=True)
+        return
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    n = len(mesh.faces)
+    adjacency = np.asarray(mesh.face_adjacency)  # (a, 2) int
+    graph = coo_matrix((np.ones(len(adjacency)), (adjacency[:, 0], adjacency[:, 1])), shape=(n, n))
+    count, labels = connected_components(graph, directed=False)
+    size = np.bincount(labels, minlength=count)
+    closed = _closed_bodies(np.asarray(mesh.edges), labels, count)  # (count,) bool
+    tri = mesh.triangles  # (n, 3, 3)
+    term = np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2]))  # 6 x signed volume per face
+    volume = np.bincount(labels, weights=term, minlength=count)
+    scale = np.bincount(labels, weights=np.abs(term), minlength=count)
+    candidate = (size >= 4) & closed
+    negative = volume < 0.0
+    for body in np.flatnonzero(candidate & (np.abs(volume) <= _VOLUME_MARGIN * scale)):
+        faces = np.flatnonzero(labels == body)
+        negative[body] = trimesh.triangles.mass_properties(tri[faces], skip_inertia=True).volume < 0.0
+    flip = (candidate & negative)[labels]  # (n,) bool
+    if flip.any():
+        normals = mesh.face_normals.copy() if "face_normals" in mesh._cache else None
+        mesh.faces[flip] = np.fliplr(mesh.faces[flip])
+        if normals is not None:
+            normals[flip] *= -1.0
+            mesh.face_normals = normals
+
+
+def _closed_bodies(edges: np.ndarray, labels: np.ndarray, count: int) -> np.ndarray:
+    """(count,) bool per body of a consistently wound mesh: watertight and wound on its own, as
+    trimesh.graph.is_watertight finds for its faces' edges (every undirected edge held exactly twice, the
+    two in opposite directions).
+
+    edges: (3n, 2) int directed edges, face i's at rows 3i..3i+2; labels: (n,) int body of each face.
+    An edge two faces hold overall is held by two faces of one body (they are adjacent across it) and,
+    the winding being consistent, in opposite directions; only the other edges are counted per body.
+    """
+    body = np.repeat(np.asarray(labels, dtype=np.int64), 3)
+    span = int(edges.max()) + 1 if len(edges) else 1
+    ordered = np.sort(edges, axis=1).astype(np.int64)
+    undirected = ordered[:, 0] * span + ordered[:, 1]
+    _, inverse, held = np.unique(undirected, return_inverse=True, return_counts=True)
+    odd = held[inverse] != 2  # (3n,) bool
+    ok = np.ones(count, dtype=bool)
+    directed = edges[odd, 0].astype(np.int64) * span + edges[odd, 1]
+    for key, wanted in ((undirected[odd], 2), (directed, 1)):
+        if len(key) == 0:
+            continue
+        rank = np.unique(key, return_inverse=True)[1]
+        width = int(rank.max()) + 1
+        keys, counts = np.unique(body[odd] * width + rank, return_counts=True)
+        ok[keys[counts != wanted] // width] = False
+    return ok

@@ -135,6 +135,72 @@ def test_inverted_winding_is_fixed_to_point_outward() -> None:
     assert np.all(outward > 0)
 
 
+def _bodies() -> dict[str, trimesh.Trimesh]:
+    """Meshes whose bodies trimesh's fix_normals treats differently: closed and open, inverted or not, a
+    body too small to count, an edge held by four faces, and a winding that needs fixing."""
+    box, inverted = trimesh.creation.box(), trimesh.creation.box()
+    inverted.apply_translation([3.0, 0.0, 0.0])
+    inverted.invert()
+    sphere = trimesh.creation.icosphere(2)
+    sphere.invert()
+    opened = trimesh.creation.box()
+    opened.apply_translation([0.0, 3.0, 0.0])
+    opened.update_faces(np.arange(11))
+    lone = trimesh.Trimesh([[5, 5, 5], [6, 5, 5], [5, 6, 5]], [[0, 2, 1]], process=False)  # volume < 0
+    open_inverted = opened.copy()
+    open_inverted.apply_translation([0.0, 3.0, 0.0])
+    open_inverted.invert()
+    # Two inverted tetrahedra sharing the edge 0-1: four faces hold it, so neither body is watertight.
+    tets = trimesh.Trimesh(
+        [[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [0, -1, 0], [0, 0, -1]],
+        [[0, 1, 2], [0, 3, 1], [0, 2, 3], [1, 3, 2], [0, 4, 1], [0, 1, 5], [0, 5, 4], [1, 4, 5]],
+        process=False,
+    )
+    tets.invert()
+    reversed_one = trimesh.creation.icosphere(2)
+    faces = reversed_one.faces.copy()
+    faces[0] = faces[0][::-1]
+    return {
+        "closed and inverted": trimesh.util.concatenate([box, inverted]),
+        "inverted sphere, open box, lone face": trimesh.util.concatenate([sphere, opened, lone]),
+        "open and inverted": trimesh.util.concatenate([box, open_inverted]),
+        "four faces on an edge": tets,
+        "one reversed face": trimesh.Trimesh(reversed_one.vertices, faces, process=False),
+        "capsule": sm.capsule(),
+    }
+
+
+@pytest.mark.parametrize("name", list(_bodies()))
+def test_normals_are_fixed_face_for_face_as_trimesh_fixes_them(name: str) -> None:
+    from gtp.meshfile import _fix_normals
+
+    mesh = _bodies()[name]
+    expected, fixed = mesh.copy(), mesh.copy()
+    trimesh.repair.fix_normals(expected, multibody=True)
+    _fix_normals(fixed)
+    assert np.array_equal(fixed.faces, expected.faces)
+    assert np.array_equal(fixed.face_normals, expected.face_normals)
+
+
+@pytest.mark.parametrize("name", ["wt_hammer", "wt_rubber_mallet", "objsim_teapot"])
+def test_real_meshes_get_the_faces_trimesh_gives_them(name: str) -> None:
+    from gtp.meshfile import _fix_normals
+
+    path = os.path.join(os.path.dirname(__file__), "..", "..", "..", "shared", "meshes", f"{name}.ply")
+    if not os.path.exists(path):
+        pytest.skip("real meshes not found at ../shared/meshes; this test needs them")
+    loaded = trimesh.load(path, force="mesh", process=False)
+    mesh = trimesh.Trimesh(loaded.vertices, loaded.faces, process=False)
+    mesh.merge_vertices()
+    inverted = mesh.copy()
+    inverted.invert()
+    for each in (mesh, inverted):
+        expected, fixed = each.copy(), each.copy()
+        trimesh.repair.fix_normals(expected, multibody=True)
+        _fix_normals(fixed)
+        assert np.array_equal(fixed.faces, expected.faces)
+
+
 def test_meshfile_imports_nothing_of_the_service() -> None:
     source = open(os.path.join(os.path.dirname(__file__), "..", "..", "gtp", "meshfile.py")).read()
     for forbidden in ("fastapi", "sqlalchemy", "service", "starlette"):
