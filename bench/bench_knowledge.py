@@ -20,7 +20,7 @@
    the honest one: a grasp's F trials are not independent evidence about the ranking). Also how often the
    best-predicted grasp came from another category than the query's. With --prior learned (the service's
    default prior), transfer_mesh ranks by predicted_success over its pool (service.transfer.POOL_CARRIED:
-   the carried grasps and grasps planned on the whole query, all rated by the learned model), and three
+   the carried grasps and 40 grasps planned on the whole query, all rated by the learned model), and three
    more sets: the model's top N of 2N planned grasps ("planned, model"), the transfer's top N with the
    model as prior and the sources' outcomes counted, never pooled ("sources counted", the service before
    its pool), and the pool as this bench built it before the service did ("pooled, bench").

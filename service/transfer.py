@@ -72,13 +72,15 @@ POOR_FIT = 0.5
 RANK_BY = ("quality", "robust_quality", "predicted_success")
 # With the learned success model ranking by predicted success (and no task), the answer is the best
 # max_grasps of a pool, every grasp rated by the model alone: the transfer's POOL_CARRIED x max_grasps
-# best (each query part's best min_grasps_per_part among them, top-ups included) and POOL_PLANNED x
-# max_grasps grasps planned on the whole query (those whose contacts lie on one query part). The
-# sources' outcomes count through the model, which learnt from them, and not once more per grasp:
-# bench_knowledge measured this pool ahead of planning by robust quality on the catalog and on held-out
-# meshes, where counting each source's own outcomes as well was not (bench/README.md).
+# best (each query part's best min_grasps_per_part among them, top-ups included) and POOL_PLANNED grasps
+# planned on the whole query (those whose contacts lie on one query part), as many whatever max_grasps,
+# so that fewer asked for is the start of more asked for. The sources' outcomes count through the
+# model, which learnt from them, and not once more per grasp: bench_knowledge measured this pool's
+# top-20s ahead of planning by robust quality on the catalog and on held-out meshes, where counting
+# each source's own outcomes as well was not (bench/README.md).
 POOL_CARRIED = 5
-POOL_PLANNED = 2
+POOL_PLANNED = 2 * MIN_GRASPS_PER_RESPONSE
+_POOL_SEED = 2  # the pool's planning draws from default_rng([seed, _POOL_SEED]), apart from the top-up
 
 
 @dataclass(frozen=True)
@@ -321,7 +323,7 @@ def transfer_mesh(
     prior, prior_name = _prior(prior, model, prepared, hand)
     rank_by = _rank_by(rank_by, carried)
     pooled = prior_name == "learned" and rank_by == "predicted_success" and task is None
-    wide = _plan_pool(mesh, caster, checker, segmentation, max_grasps, hand, mu, seed) if pooled else None
+    wide = _plan_pool(mesh, caster, checker, segmentation, hand, mu, seed) if pooled else None
     clock.lap("plan")
     weight = (0.0 if prior_name == "learned" else 1.0) if source_weight is None else source_weight
     found = _choose(carried, planned, wide, rank_by, task, max_grasps, min_grasps_per_part, prior, weight)
@@ -377,17 +379,14 @@ def _plan_pool(
     caster: RayCaster,
     checker: CollisionChecker,
     segmentation: Segmentation,
-    max_grasps: int,
     gripper: Gripper,
     mu: float,
     seed: int,
 ) -> TransferredGrasps:
-    """The pool's planned grasps: POOL_PLANNED x max_grasps robot grasps planned on the whole query
-    (seeded apart from the top-up), those whose contacts lie on one query part, each assigned to it."""
-    rng = np.random.default_rng([seed, POOL_PLANNED])
-    result = plan_robot_grasps(
-        mesh, POOL_PLANNED * max_grasps, gripper, mu, rng=rng, caster=caster, checker=checker
-    )
+    """The pool's planned grasps: POOL_PLANNED robot grasps planned on the whole query (seeded apart
+    from the top-up), those whose contacts lie on one query part, each assigned to it."""
+    rng = np.random.default_rng([seed, _POOL_SEED])
+    result = plan_robot_grasps(mesh, POOL_PLANNED, gripper, mu, rng=rng, caster=caster, checker=checker)
     part = assign_grasps(result.grasps.grasps, segmentation.face_labels)
     return TransferredGrasps.planned(result.grasps.take(part >= 0), part[part >= 0])
 
@@ -404,8 +403,8 @@ def _choose(
     source_weight: float,
 ) -> TransferredGrasps:
     """The grasps to return, with their predicted success, best first by rank_by. A task keeps only the
-    grasps carrying its tag. With `wide` (the pool's planned grasps, POOL_PLANNED), the best max_grasps
-    by predicted success of those and the carried and top-up grasps' best POOL_CARRIED x max_grasps."""
+    grasps carrying its tag. With `wide` (the pool's POOL_PLANNED grasps), the best max_grasps by
+    predicted success of those and the carried and top-up grasps' best POOL_CARRIED x max_grasps."""
     found = _with_prediction(TransferredGrasps.concatenate([carried, planned]), prior, source_weight)
     if task is not None:
         found = found.take(np.array([task in t for t in found.tags], dtype=bool))

@@ -434,5 +434,8 @@ def test_with_the_learned_model_transfer_pools_carried_and_planned_grasps(make_c
     assert any(g["origin"] == "planned" for g in pooled["grasps"])
     assert pooled["stats"]["planned"] == sum(g["origin"] == "planned" for g in pooled["grasps"])
     assert all(0 <= g["query_part"] < len(pooled["parts"]) for g in pooled["grasps"])
+    # Fewer asked for is the start of more asked for.
+    fewer = client.post("/transfer", files=query, data={"max_grasps": "5"}).json()
+    assert [g["pose"] for g in fewer["grasps"]] == [g["pose"] for g in pooled["grasps"][:5]]
     plain = make_client(prior="robust_quality").post("/transfer", files=query, data=form).json()
     assert plain["stats"]["pooled"] is False and plain["stats"]["prior"] == "robust_quality"
