@@ -287,14 +287,16 @@ def _fix_normals(mesh: trimesh.Trimesh) -> None:
     graph = coo_matrix((np.ones(len(adjacency)), (adjacency[:, 0], adjacency[:, 1])), shape=(n, n))
     count, labels = connected_components(graph, directed=False)
     size = np.bincount(labels, minlength=count)
-    closed = _closed_bodies(np.asarray(mesh.edges), labels, count)  # (count,) bool
     tri = mesh.triangles  # (n, 3, 3)
     term = np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2]))  # 6 x signed volume per face
     volume = np.bincount(labels, weights=term, minlength=count)
     scale = np.bincount(labels, weights=np.abs(term), minlength=count)
-    candidate = (size >= 4) & closed
+    unsure = np.abs(volume) <= _VOLUME_MARGIN * scale
+    if not np.any((size >= 4) & ((volume < 0.0) | unsure)):
+        return  # no body could be flipped: the closedness pass is not needed
+    candidate = (size >= 4) & _closed_bodies(np.asarray(mesh.edges), labels, count)
     negative = volume < 0.0
-    for body in np.flatnonzero(candidate & (np.abs(volume) <= _VOLUME_MARGIN * scale)):
+    for body in np.flatnonzero(candidate & unsure):
         faces = np.flatnonzero(labels == body)
         negative[body] = trimesh.triangles.mass_properties(tri[faces], skip_inertia=True).volume < 0.0
     flip = (candidate & negative)[labels]  # (n,) bool
