@@ -106,6 +106,28 @@ def sample_surface(
     """
     candidates = np.arange(len(mesh.faces)) if faces is None else np.asarray(faces, dtype=np.int64)
     areas = np.asarray(mesh.area_faces)[candidates]
+    return _draw(np.asarray(mesh.triangles), candidates, areas, n, rng)
+
+
+def sample_arrays(vertices: np.ndarray, faces: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """(n, 3) float the points sample_surface(Trimesh(vertices, faces, process=False), n, rng) gives, bit
+    for bit, without building a Trimesh (its cached properties cost more than the sample)."""
+    triangles = np.asarray(vertices, dtype=np.float64)[np.asarray(faces, dtype=np.int64)]
+    return _draw(triangles, np.arange(len(triangles)), triangle_areas(triangles), n, rng)[0]
+
+
+def triangle_areas(triangles: np.ndarray) -> np.ndarray:
+    """(f,) float area of each of the (f, 3, 3) triangles: the same operations, so the same bits, as
+    trimesh's Trimesh.area_faces."""
+    edges = triangles[:, 1:, :] - triangles[:, :2, :]
+    crosses = np.cross(edges[:, 0], edges[:, 1])
+    return np.sqrt((crosses**2).sum(axis=1)) / 2.0
+
+
+def _draw(
+    triangles: np.ndarray, candidates: np.ndarray, areas: np.ndarray, n: int, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """n points on the (f, 3, 3) triangles, among the candidate faces, by area; and their faces."""
     total = areas.sum()
     if n <= 0 or len(candidates) == 0 or total <= 0:
         return np.zeros((0, 3)), np.zeros(0, dtype=np.int64)
@@ -114,6 +136,6 @@ def sample_surface(
     bary = rng.random((n, 2))
     flip = bary.sum(axis=1) > 1.0
     bary[flip] = 1.0 - bary[flip]
-    tri = np.asarray(mesh.triangles)[chosen]  # (n, 3, 3)
+    tri = triangles[chosen]  # (n, 3, 3)
     points = tri[:, 0] + bary[:, :1] * (tri[:, 1] - tri[:, 0]) + bary[:, 1:] * (tri[:, 2] - tri[:, 0])
     return points, chosen

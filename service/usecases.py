@@ -22,6 +22,7 @@ from gtp.grasps import DEFAULT_MU
 from gtp.knowledge import prior_mean
 from gtp.meshfile import LoadedMesh, MeshError, UnsupportedFormat, load_mesh, normalise_format
 from gtp.robot_grasps import plan_part_robot_grasps, plan_robot_grasps
+from gtp.segmentation import SegmentParams
 from gtp.similarity import N_BYTES, occupancy_bits
 from gtp.simulation import ShakeTest, SimulationUnavailable, mass_properties
 from service.admission import SingleFlight
@@ -259,6 +260,8 @@ def _compute_and_store(
                 parts=new_parts,
                 vertices=mesh.vertices,
                 faces=mesh.faces,
+                # The parts' points are segmentation's surface sample, drawn first from this seed.
+                sampled_with=(service.settings.seed, SegmentParams().n_samples),
             )
     except IntegrityError:
         # Postgres: a concurrent request stored the same bytes first; its object is the answer.

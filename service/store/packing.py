@@ -20,6 +20,7 @@ bit, poses included: a roll index is used only where recomputing the pose gives 
 
 from __future__ import annotations
 
+import hashlib
 import lzma
 import struct
 import zlib
@@ -29,6 +30,7 @@ import numpy as np
 import trimesh
 
 from gtp.poses import poses_from_contacts, roll_angles
+from gtp.rays import sample_arrays
 from gtp.registration import MAX_ALIGN_POINTS, subsample
 from gtp.similarity import D2_BINS
 from service.store import meshpack
@@ -327,13 +329,104 @@ def point_planes(points: np.ndarray) -> bytes:
 
 def unpack_points(value: bytes) -> np.ndarray:
     """(n, 3) float32 points of a parts.points value (pack_points, or the zlib values before it), bit for
-    bit those packed."""
+    bit those packed. A sampled value (pack_sampled_points) holds no points: see unpack_sampled_points."""
+    if value[: len(_SAMPLED_MAGIC)] == _SAMPLED_MAGIC:
+        raise ValueError("these points are named in their object's surface sample: read them with it")
     if value[: len(_POINTS_MAGIC)] == _POINTS_MAGIC:
         raw = lzma.decompress(value[len(_POINTS_MAGIC) :], format=lzma.FORMAT_RAW, filters=_BLOCK_FILTERS)
     else:
         raw = zlib.decompress(value)
     planes = np.frombuffer(raw, dtype=np.uint8).reshape(4, -1)
     return np.ascontiguousarray(np.ascontiguousarray(planes.T).view("<f4").reshape(3, -1).T)
+
+
+# A points value that names its points in place of holding them: _SAMPLED_MAGIC, then (_SAMPLED_HEADER)
+# the size and seed of the object's surface sample, the number of points and an 8-byte digest of their
+# float32 bytes, then one zlib stream of the sample's bit mask (np.packbits, in sample order) of which of
+# its points they are. The sample is object_sample of the object's kept mesh: segmentation's own
+# surface sample, which every part's points are drawn from. About 250 bytes in place of 3.4 KB.
+_SAMPLED_MAGIC = b"gq\x01"
+_SAMPLED_HEADER = struct.Struct("<IqH8s")
+
+
+@dataclass(frozen=True)
+class ObjectSample:
+    """An object's seeded surface sample, as its parts' sampled points values name it.
+
+    seed, n : the sample's seed and size; points : (n, 3) float32
+    """
+
+    seed: int
+    n: int
+    points: np.ndarray
+
+    def positions(self) -> dict[bytes, list[int]]:
+        """The sample's indices of each point (by its float32 bytes), increasing."""
+        where: dict[bytes, list[int]] = {}
+        rows = np.ascontiguousarray(self.points, dtype="<f4")
+        for i, key in enumerate(rows.view(np.dtype((np.void, 12))).reshape(-1).tolist()):
+            where.setdefault(key, []).append(i)
+        return where
+
+
+def object_sample(vertices: np.ndarray, faces: np.ndarray, seed: int, n: int) -> ObjectSample:
+    """The surface sample segmentation draws first from the mesh with this seed (gtp.segmentation), as
+    float32."""
+    points = sample_arrays(vertices, faces, n, np.random.default_rng(seed))
+    return ObjectSample(int(seed), int(n), np.ascontiguousarray(points, dtype="<f4"))
+
+
+def points_digest(points: np.ndarray) -> bytes:
+    """8 bytes that tell the (n, 3) float32 points apart from any other."""
+    return hashlib.blake2b(np.ascontiguousarray(points, dtype="<f4").tobytes(), digest_size=8).digest()
+
+
+def pack_sampled_points(
+    points: np.ndarray, sample: ObjectSample, positions: dict[bytes, list[int]] | None = None
+) -> bytes | None:
+    """The parts.points value naming the (n, 3) float32 points as points of the sample, in the sample's
+    order; None when they are not all, so (lossless) they must be held (pack_points).
+
+    positions : sample.positions(), when packing several parts of one object
+    """
+    points = np.ascontiguousarray(points, dtype="<f4").reshape(-1, 3)
+    where = sample.positions() if positions is None else positions
+    chosen: list[int] = []
+    for key in points.view(np.dtype((np.void, 12))).reshape(-1).tolist():
+        later = [i for i in where.get(key, []) if not chosen or i > chosen[-1]]
+        if not later:
+            return None
+        chosen.append(later[0])
+    if len(points) > np.iinfo(np.uint16).max:
+        return None
+    mask = np.zeros(sample.n, dtype=bool)
+    mask[chosen] = True
+    header = _SAMPLED_HEADER.pack(sample.n, sample.seed, len(points), points_digest(points))
+    return _SAMPLED_MAGIC + header + zlib.compress(np.packbits(mask).tobytes(), 9)
+
+
+def sampled_by(value: bytes) -> tuple[int, int] | None:
+    """(seed, n) of the sample a parts.points value names its points in; None when it holds them."""
+    if value[: len(_SAMPLED_MAGIC)] != _SAMPLED_MAGIC:
+        return None
+    n, seed, _, _ = _SAMPLED_HEADER.unpack_from(value, len(_SAMPLED_MAGIC))
+    return int(seed), int(n)
+
+
+def unpack_sampled_points(value: bytes, sample: ObjectSample) -> tuple[np.ndarray, bool]:
+    """(n, 3) float32 points a sampled parts.points value names in the sample, and whether they are bit
+    for bit those packed (their digest matches: False only if the sample came out otherwise than when
+    they were packed, as a changed numerical library could make it)."""
+    n, seed, count, digest = _SAMPLED_HEADER.unpack_from(value, len(_SAMPLED_MAGIC))
+    if (seed, n) != (sample.seed, sample.n):
+        raise ValueError(
+            f"points of a sample of {n} seeded {seed}, given one of {sample.n} seeded {sample.seed}"
+        )
+    mask = np.unpackbits(
+        np.frombuffer(zlib.decompress(value[len(_SAMPLED_MAGIC) + _SAMPLED_HEADER.size :]), np.uint8)
+    )
+    points = np.ascontiguousarray(sample.points[np.flatnonzero(mask[:n])])
+    return points, len(points) == count and points_digest(points) == digest
 
 
 def pack_shape_distribution(counts: np.ndarray) -> bytes:

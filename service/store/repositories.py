@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import logging
+import threading
+from collections import OrderedDict
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -9,7 +12,7 @@ from typing import Any
 import numpy as np
 import sqlalchemy as sa
 from sqlalchemy.dialects import postgresql, sqlite
-from sqlalchemy.orm import Session, defer, selectinload
+from sqlalchemy.orm import Session, defer, object_session, selectinload
 
 from gtp import tol
 from gtp.grasps import Grasps
@@ -28,8 +31,15 @@ from service.store.models import (
     StoredGrasp,
 )
 
+logger = logging.getLogger(__name__)
+
 # Ids per IN (...) list: well under SQLite's bound-parameter limit, however old the SQLite.
 _IN_CHUNK = 500
+# The parts of an object whose kept mesh has at most this many faces store their points as members of
+# the object's seeded surface sample (packing.pack_sampled_points: about 250 bytes in place of 3.4 KB).
+# Reading them decodes the kept mesh and draws the sample again, about 1 ms per 1,000 faces the first
+# time (then _SAMPLED_CACHE has them); a larger mesh's own bytes dwarf its points', which it keeps.
+SAMPLED_POINTS_MAX_FACES = 32_768
 
 
 @dataclass(frozen=True)
@@ -104,21 +114,27 @@ def insert_object(
     parts: Sequence[NewPart],
     vertices: np.ndarray | None = None,
     faces: np.ndarray | None = None,
+    sampled_with: tuple[int, int] | None = None,
 ) -> ObjectRow:
     """The new object row with its parts and grasps, flushed (ids assigned) but not committed.
 
     vertices (v, 3) float and faces (f, 3) int: the cleaned mesh the parts index, stored packed with
     the part of each face (service.store.meshpack, lossless).
+    sampled_with: (seed, n) of the surface sample of that mesh the parts' points were drawn from
+    (segmentation's), so that points found in it are stored as members of it (still lossless).
     """
     row = ObjectRow(
         name=name, category=category, sha256=sha256, format=format, n_faces=n_faces, watertight=watertight
     )
-    normals = None
+    normals, sample = None, None
     if vertices is not None and faces is not None:
         row.mesh = meshpack.pack_mesh(vertices, faces, face_labels_of(len(faces), parts))
         normals = packing.face_normals_of(vertices, faces)
+        if sampled_with is not None and len(faces) <= SAMPLED_POINTS_MAX_FACES:
+            sample = packing.object_sample(vertices, faces, *sampled_with)
+    positions = None if sample is None else sample.positions()
     for part in parts:
-        row.parts.append(_part_row(part))
+        row.parts.append(_part_row(part, sample, positions))
     session.add(row)
     session.flush()
     # One block of grasps per part, their ids one range handed out for the whole object, in part order.
@@ -184,10 +200,15 @@ def face_labels_of(n_faces: int, parts: Sequence[NewPart]) -> np.ndarray:
     return labels
 
 
-def _part_row(part: NewPart) -> PartRow:
-    """The parts table row of a new part (its grasps go in separately)."""
+def _part_row(
+    part: NewPart, sample: packing.ObjectSample | None, positions: dict[bytes, list[int]] | None
+) -> PartRow:
+    """The parts table row of a new part (its grasps go in separately); its points named in the object's
+    sample where they are all in it."""
     sq = part.superquadric
     points = np.asarray(part.points, dtype=np.float32)
+    stored = packing.sample_points(points)
+    sampled = None if sample is None else packing.pack_sampled_points(stored, sample, positions)
     return PartRow(
         index=int(part.index),
         e1=float(sq.shape[0]),
@@ -199,7 +220,7 @@ def _part_row(part: NewPart) -> PartRow:
         n_faces=int(len(part.face_indices)),
         n_grasps=len(part.grasps),
         occupancy=np.ascontiguousarray(part.occupancy, dtype=np.uint8).tobytes(),
-        points=packing.pack_points(packing.sample_points(points)),
+        points=sampled if sampled is not None else packing.pack_points(stored),
         # Of the sample as stored before (float32), so ranking sees the histogram it always computed.
         shape_distribution=packing.pack_shape_distribution(d2_counts(points)),
         gripper=part.gripper,
@@ -323,7 +344,7 @@ def get_parts_of_object(session: Session, object_id: int) -> list[PartRow]:
 
 
 def get_parts_with_grasps(session: Session, part_ids: Sequence[int]) -> dict[int, PartRow]:
-    """Stored parts by id, with their grasps, blobs and object loaded."""
+    """Stored parts by id, with their grasps, blobs, points (points_of) and object loaded."""
     if not part_ids:
         return {}
     query = (
@@ -333,6 +354,9 @@ def get_parts_with_grasps(session: Session, part_ids: Sequence[int]) -> dict[int
     )
     rows = list(session.scalars(query))
     _load_grasps(session, rows)
+    points = stored_points(session, {row.id: (row.object_id, row.points) for row in rows})
+    for row in rows:
+        row.__dict__["_points"] = points[row.id]
     return {row.id: row for row in rows}
 
 
@@ -436,7 +460,10 @@ def source_parts(session: Session, part_ids: Iterable[int]) -> dict[int, SourceP
         blocks.setdefault(int(block.part_id), []).append(block)
     every = [b for found in blocks.values() for b in found]
     counts, tags = _outcomes_in_blocks(session, every), _tags_in_blocks(session, every)
-    return {int(p.id): _source_part(p, blocks.get(int(p.id), []), part_tags, counts, tags) for p in parts}
+    points = stored_points(session, {int(p.id): (int(p.object_id), p.points) for p in parts})
+    return {
+        int(p.id): _source_part(p, blocks.get(int(p.id), []), part_tags, counts, tags, points) for p in parts
+    }
 
 
 def _source_part(
@@ -445,6 +472,7 @@ def _source_part(
     part_tags: dict[int, list[str]],
     counts: dict[int, tuple[int, int]],
     tags: dict[int, frozenset[str]],
+    points: dict[int, np.ndarray],
 ) -> SourcePart:
     ids = np.concatenate([_ids_of(b) for b in blocks]) if blocks else np.zeros(0, dtype=np.int64)
     # Transfer reads contacts, normals, faces and quality: the poses are not recomputed.
@@ -456,8 +484,9 @@ def _source_part(
         grasp_tags[i] = tags.get(g, frozenset())
     # The row has the part columns the readers of a PartRow use.
     return SourcePart(
-        superquadric_of(p), stored, ids, int(p.object_id), p.name, points_of(p), shape_distribution_of(p),
-        p.category, frozenset(part_tags.get(int(p.id), [])), grasp_tags, tried[:, 0], tried[:, 1],
+        superquadric_of(p), stored, ids, int(p.object_id), p.name, points[int(p.id)],
+        shape_distribution_of(p), p.category, frozenset(part_tags.get(int(p.id), [])), grasp_tags,
+        tried[:, 0], tried[:, 1],
     )  # fmt: skip
 
 
@@ -808,8 +837,84 @@ def _label(own_gripper: str | None, part_gripper: str | None) -> str | None:
 
 
 def points_of(row: PartRow) -> np.ndarray:
-    """(n_p, 3) float stored surface sample of the part (n_p <= packing.STORED_POINTS)."""
-    return packing.unpack_points(row.points).astype(np.float64)
+    """(n_p, 3) float stored surface sample of the part (n_p <= packing.STORED_POINTS); a row whose
+    points are named in its object's sample, unless get_parts_with_grasps loaded them, reads the
+    object's mesh through the row's session."""
+    if "_points" in row.__dict__:
+        return np.array(row.__dict__["_points"])
+    if packing.sampled_by(row.points) is None:
+        return packing.unpack_points(row.points).astype(np.float64)
+    session = object_session(row)
+    if session is None:
+        raise ValueError(
+            f"part {row.id}: its points are read from its object's mesh, and the row has no session"
+        )
+    return stored_points(session, {int(row.id): (int(row.object_id), row.points)})[int(row.id)]
+
+
+def stored_points(session: Session, values: dict[int, tuple[int, bytes]]) -> dict[int, np.ndarray]:
+    """(n_p, 3) float stored surface sample of each part, by part id, of its (object id, points value).
+
+    Points named in their object's sample are drawn from its kept mesh once per object and sample (and
+    kept in _SAMPLED_CACHE); the others are decoded from the value.
+    """
+    found: dict[int, np.ndarray] = {}
+    wanted: dict[tuple[int, int, int], list[int]] = {}
+    for part_id, (object_id, value) in values.items():
+        by = packing.sampled_by(value)
+        if by is None:
+            found[part_id] = packing.unpack_points(value)
+        elif (cached := _SAMPLED_CACHE.get(value)) is not None:
+            found[part_id] = cached
+        else:
+            wanted.setdefault((object_id, *by), []).append(part_id)
+    for (object_id, seed, n), part_ids in wanted.items():
+        mesh = stored_mesh(session, object_id)
+        if mesh is None or mesh.vertices is None or mesh.faces is None:
+            raise LookupError(f"object {object_id}: its parts' points are named in a mesh it does not have")
+        sample = packing.object_sample(mesh.vertices, mesh.faces, seed, n)
+        for part_id in part_ids:
+            value = values[part_id][1]
+            points, exact = packing.unpack_sampled_points(value, sample)
+            if not exact:
+                logger.warning(
+                    "part %d: its points drawn again from object %d's mesh differ from those stored (a "
+                    "numerical library changed?); transfers from it use the new draw",
+                    part_id,
+                    object_id,
+                )
+            _SAMPLED_CACHE.put(value, points)
+            found[part_id] = points
+    return {part_id: found[part_id].astype(np.float64) for part_id in values}
+
+
+class _SampledCache:
+    """Points of sampled parts.points values, by value (a value names its points exactly, whichever part
+    or database it is of), the most recently used kept."""
+
+    def __init__(self, size: int):
+        self._size = size
+        self._points: OrderedDict[bytes, np.ndarray] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def get(self, value: bytes) -> np.ndarray | None:
+        with self._lock:
+            points = self._points.get(value)
+            if points is not None:
+                self._points.move_to_end(value)
+            return points
+
+    def put(self, value: bytes, points: np.ndarray) -> None:
+        points.flags.writeable = False
+        with self._lock:
+            self._points[value] = points
+            self._points.move_to_end(value)
+            while len(self._points) > self._size:
+                self._points.popitem(last=False)
+
+
+# 4,096 parts' points: about 20 MB at most (4.8 KB each).
+_SAMPLED_CACHE = _SampledCache(4096)
 
 
 def shape_distribution_of(row: PartRow) -> np.ndarray:

@@ -10,11 +10,13 @@ import pytest
 import sample_meshes as sm
 import sqlalchemy as sa
 from alembic import command
+from sqlalchemy.orm import Session
 
 from gtp import tol
 from gtp.poses import poses_from_contacts, roll_angles
 from gtp.similarity import D2_BINS, d2_counts, shape_distribution
 from service.settings import Settings
+from service.store import repositories
 from service.store.db import make_engine
 from service.store.meshpack import unpack_mesh
 from service.store.migrate import alembic_config, upgrade
@@ -221,7 +223,12 @@ def test_migration_0008_down_and_up_keeps_every_record_and_the_reported_normals(
             parts = db.execute(sa.text("SELECT points, shape_distribution FROM parts ORDER BY id")).all()
         return data, [p.points for p in parts], [p.shape_distribution for p in parts]
 
-    data, points, d2 = values()
+    head = values()
+    data, _, d2 = head
+    with Session(engine) as session:  # as the service reads them, named in their object's sample or not
+        rows = session.execute(sa.text("SELECT id, object_id, points FROM parts ORDER BY id")).all()
+        read = repositories.stored_points(session, {r.id: (r.object_id, r.points) for r in rows})
+        points = [pack_points(read[r.id].astype(np.float32)) for r in rows]
     assert data and all(normals_left_out(d) for d in data)  # planned grasps: normals of their faces
     assert all(len(v) == 2 * D2_BINS for v in d2)  # uint16 counts
     command.downgrade(alembic_config(empty_url), "0007")
@@ -243,5 +250,5 @@ def test_migration_0008_down_and_up_keeps_every_record_and_the_reported_normals(
     assert sum(map(len, old_data)) > sum(map(len, data))
     upgrade(empty_url)
     assert _records_by_id(engine) == before
-    assert values() == (data, points, d2)
+    assert values() == head  # the very values, points named in their sample again
     engine.dispose()
