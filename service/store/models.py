@@ -59,8 +59,10 @@ class PartRow(Base):
     frame              : 12 float64 bytes, world_from_part: the rotation by rows, then the translation
                          (packing.pack_frame)
     occupancy          : gtp.similarity.N_BYTES packed bits used for ranking
-    points             : (n, 3) float32 surface sample of the part, n <= packing.STORED_POINTS, LZMA2
-                         of its byte planes (packing.pack_points, lossless; zlib before revision 0008)
+    points             : (n, 3) float32 surface sample of the part, n <= packing.STORED_POINTS: named as
+                         members of its object's seeded surface sample, drawn again from the kept mesh
+                         on read (packing.pack_sampled_points, since revision 0009), or held as LZMA2 of
+                         its byte planes (packing.pack_points; zlib before revision 0008); lossless
     shape_distribution : (gtp.similarity.D2_BINS,) D2 histogram of the full sample, as its uint16 pair
                          counts (packing.pack_shape_distribution; the float64 histogram before 0008)
     gripper            : the gripper its grasps were planned for: a preset name, or the custom

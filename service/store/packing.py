@@ -363,10 +363,15 @@ class ObjectSample:
     def positions(self) -> dict[bytes, list[int]]:
         """The sample's indices of each point (by its float32 bytes), increasing."""
         where: dict[bytes, list[int]] = {}
-        rows = np.ascontiguousarray(self.points, dtype="<f4")
-        for i, key in enumerate(rows.view(np.dtype((np.void, 12))).reshape(-1).tolist()):
+        for i, key in enumerate(_row_keys(self.points)):
             where.setdefault(key, []).append(i)
         return where
+
+
+def _row_keys(points: np.ndarray) -> list[bytes]:
+    """The 12 float32 bytes of each of the (n, 3) points."""
+    data = np.ascontiguousarray(points, dtype="<f4").tobytes()
+    return [data[i : i + 12] for i in range(0, len(data), 12)]
 
 
 def object_sample(vertices: np.ndarray, faces: np.ndarray, seed: int, n: int) -> ObjectSample:
@@ -392,7 +397,7 @@ def pack_sampled_points(
     points = np.ascontiguousarray(points, dtype="<f4").reshape(-1, 3)
     where = sample.positions() if positions is None else positions
     chosen: list[int] = []
-    for key in points.view(np.dtype((np.void, 12))).reshape(-1).tolist():
+    for key in _row_keys(points):
         later = [i for i in where.get(key, []) if not chosen or i > chosen[-1]]
         if not later:
             return None
