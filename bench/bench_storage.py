@@ -7,6 +7,9 @@ and prints table + index bytes per part. Postgres is used when --postgres names 
 
     .venv/bin/python bench/bench_storage.py --parts 2000
     .venv/bin/python bench/bench_storage.py --parts 2000 --postgres postgresql+psycopg://postgres@127.0.0.1:5432/postgres
+
+--shared stores every mesh in --meshes instead (real scans, each once, no copies): what a catalog of
+scans costs, where the kept meshes weigh most.
 """
 
 from __future__ import annotations
@@ -16,7 +19,7 @@ import tempfile
 from pathlib import Path
 
 import sqlalchemy as sa
-from _common import header, parser, table
+from _common import header, meshes_present, parser, skip, table
 
 TABLES = ("objects", "parts", "grasps")
 # Where the grasps are: one row per grasp before revision 0007, one row per block of a part's grasps since.
@@ -108,11 +111,34 @@ def table_bytes(engine: sa.Engine) -> dict[str, int]:
         return sizes
 
 
-def measure(url: str, n_parts: int) -> list[str]:
-    load_demo_catalog(url)
+def load_meshes(url: str, folder: Path) -> None:
+    """Migrate url and store every mesh in the folder through the service, 64 grasps per part."""
+    from service.settings import Settings
+    from service.store.migrate import upgrade
+    from service.usecases import Service, store_upload
+
+    upgrade(url)
+    service = Service.from_settings(Settings(database_url=url, grasps_per_part=64))
+    try:
+        for path in sorted(folder.glob("*.ply")):
+            store_upload(service, path.read_bytes(), "ply", name=path.stem, category=None,
+                         grasps_per_part=64, mu=0.5)  # fmt: skip
+    finally:
+        service.close()
+
+
+def measure(url: str, n_parts: int, shared: Path | None = None) -> list[str]:
+    if shared is None:
+        load_demo_catalog(url)
+    else:
+        load_meshes(url, shared)
     engine = sa.create_engine(url)
     try:
-        stored = replicate(engine, n_parts)
+        if shared is None:
+            stored = replicate(engine, n_parts)
+        else:
+            with engine.connect() as db:
+                stored = int(db.scalar(sa.text("SELECT count(*) FROM parts")) or 0)
         if engine.dialect.name == "postgresql":
             with engine.connect().execution_options(isolation_level="AUTOCOMMIT") as db:
                 db.execute(sa.text("VACUUM ANALYZE"))
@@ -145,15 +171,21 @@ def main() -> None:
     p = parser(__doc__)
     p.add_argument("--parts", type=int, default=2000, help="parts to store (copies of the demo catalog)")
     p.add_argument("--postgres", default=None, help="SQLAlchemy URL of a Postgres server (any database)")
+    p.add_argument("--shared", action="store_true", help="store the meshes in --meshes, not the demo")
     args = p.parse_args()
-    header("bench_storage: bytes per part, 64 grasps per part, table + indexes (+ TOAST)")
+    if args.shared and not meshes_present(args.meshes):
+        skip("no meshes to store", args.meshes)
+        return
+    shared = args.meshes if args.shared else None
+    what = f"the meshes in {args.meshes}" if shared else "copies of the demo catalog"
+    header(f"bench_storage: bytes per part, {what}, 64 grasps per part, table + indexes (+ TOAST)")
     rows = []
     with tempfile.TemporaryDirectory() as folder:
-        rows.append(measure(f"sqlite:///{Path(folder) / 'storage.db'}", args.parts))
+        rows.append(measure(f"sqlite:///{Path(folder) / 'storage.db'}", args.parts, shared))
     if args.postgres:
         url, admin, name = _postgres_database(args.postgres)
         try:
-            rows.append(measure(url, args.parts))
+            rows.append(measure(url, args.parts, shared))
         finally:
             with admin.connect() as db:
                 db.execute(sa.text(f"DROP DATABASE IF EXISTS {name} WITH (FORCE)"))
