@@ -87,9 +87,8 @@ def upgrade() -> None:
             if mesh is None or mesh.faces is None or len(mesh.faces) > SAMPLED_POINTS_MAX_FACES:
                 continue
             sample = packing.object_sample(mesh.vertices, mesh.faces, seed, n)
-            positions = sample.positions()
             for r in held:
-                value = packing.pack_sampled_points(packing.unpack_points(r.points), sample, positions)
+                value = packing.pack_sampled_points(packing.unpack_points(r.points), sample)
                 if value is not None:
                     _set(connection, int(r.id), value)
 

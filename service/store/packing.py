@@ -25,6 +25,7 @@ import lzma
 import struct
 import zlib
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import trimesh
@@ -360,8 +361,10 @@ class ObjectSample:
     n: int
     points: np.ndarray
 
+    @cached_property
     def positions(self) -> dict[bytes, list[int]]:
-        """The sample's indices of each point (by its float32 bytes), increasing."""
+        """The sample's indices of each point (by its float32 bytes), increasing; built once per sample,
+        however many parts are packed against it."""
         where: dict[bytes, list[int]] = {}
         for i, key in enumerate(_row_keys(self.points)):
             where.setdefault(key, []).append(i)
@@ -386,24 +389,19 @@ def points_digest(points: np.ndarray) -> bytes:
     return hashlib.blake2b(np.ascontiguousarray(points, dtype="<f4").tobytes(), digest_size=8).digest()
 
 
-def pack_sampled_points(
-    points: np.ndarray, sample: ObjectSample, positions: dict[bytes, list[int]] | None = None
-) -> bytes | None:
+def pack_sampled_points(points: np.ndarray, sample: ObjectSample) -> bytes | None:
     """The parts.points value naming the (n, 3) float32 points as points of the sample, in the sample's
-    order; None when they are not all, so (lossless) they must be held (pack_points).
-
-    positions : sample.positions(), when packing several parts of one object
-    """
+    order; None when they are not all (or too many for the header), so (lossless) they must be held
+    (pack_points)."""
     points = np.ascontiguousarray(points, dtype="<f4").reshape(-1, 3)
-    where = sample.positions() if positions is None else positions
+    if len(points) > np.iinfo(np.uint16).max:
+        return None
     chosen: list[int] = []
     for key in _row_keys(points):
-        later = [i for i in where.get(key, []) if not chosen or i > chosen[-1]]
+        later = [i for i in sample.positions.get(key, []) if not chosen or i > chosen[-1]]
         if not later:
             return None
         chosen.append(later[0])
-    if len(points) > np.iinfo(np.uint16).max:
-        return None
     mask = np.zeros(sample.n, dtype=bool)
     mask[chosen] = True
     header = _SAMPLED_HEADER.pack(sample.n, sample.seed, len(points), points_digest(points))

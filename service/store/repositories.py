@@ -132,9 +132,8 @@ def insert_object(
         normals = packing.face_normals_of(vertices, faces)
         if sampled_with is not None and len(faces) <= SAMPLED_POINTS_MAX_FACES:
             sample = packing.object_sample(vertices, faces, *sampled_with)
-    positions = None if sample is None else sample.positions()
     for part in parts:
-        row.parts.append(_part_row(part, sample, positions))
+        row.parts.append(_part_row(part, sample))
     session.add(row)
     session.flush()
     # One block of grasps per part, their ids one range handed out for the whole object, in part order.
@@ -200,15 +199,13 @@ def face_labels_of(n_faces: int, parts: Sequence[NewPart]) -> np.ndarray:
     return labels
 
 
-def _part_row(
-    part: NewPart, sample: packing.ObjectSample | None, positions: dict[bytes, list[int]] | None
-) -> PartRow:
+def _part_row(part: NewPart, sample: packing.ObjectSample | None) -> PartRow:
     """The parts table row of a new part (its grasps go in separately); its points named in the object's
     sample where they are all in it."""
     sq = part.superquadric
     points = np.asarray(part.points, dtype=np.float32)
     stored = packing.sample_points(points)
-    sampled = None if sample is None else packing.pack_sampled_points(stored, sample, positions)
+    sampled = None if sample is None else packing.pack_sampled_points(stored, sample)
     return PartRow(
         index=int(part.index),
         e1=float(sq.shape[0]),

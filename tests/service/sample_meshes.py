@@ -6,6 +6,23 @@ import numpy as np
 import trimesh
 
 
+def store_meshes(url: str, *meshes: tuple[str, trimesh.Trimesh]) -> list[int]:
+    """The ids of the objects stored through the service from the (name, mesh) pairs, as STL uploads
+    (4 grasps per part), in a database already migrated."""
+    from service.settings import Settings
+    from service.usecases import Service, store_upload
+
+    service = Service.from_settings(Settings(database_url=url, grasps_per_part=4))
+    try:
+        return [
+            store_upload(service, export(mesh, "stl"), "stl", name=name, category=None,
+                         grasps_per_part=4, mu=0.5)[0].row.id
+            for name, mesh in meshes
+        ]  # fmt: skip
+    finally:
+        service.close()
+
+
 def export(mesh: trimesh.Trimesh | trimesh.Scene, file_type: str) -> bytes:
     data = mesh.export(file_type=file_type)
     return data.encode() if isinstance(data, str) else data

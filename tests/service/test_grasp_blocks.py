@@ -15,7 +15,6 @@ from sqlalchemy.orm import Session
 from gtp import tol
 from gtp.poses import poses_from_contacts, roll_angles
 from gtp.similarity import D2_BINS, d2_counts, shape_distribution
-from service.settings import Settings
 from service.store import repositories
 from service.store.db import make_engine
 from service.store.meshpack import unpack_mesh
@@ -32,7 +31,6 @@ from service.store.packing import (
     unpack_points,
     unpack_shape_distribution,
 )
-from service.usecases import Service, store_upload
 
 
 def _records(k: int, seed: int = 0) -> np.ndarray:
@@ -120,19 +118,6 @@ def test_points_come_back_bit_for_bit_and_values_written_with_zlib_still_read() 
         assert unpack_shape_distribution(value).tobytes() == shape_distribution(sample).tobytes()
 
 
-def _store(url: str, *meshes: tuple[str, object]) -> list[int]:
-    """The ids of the objects stored from the meshes (4 grasps per part)."""
-    service = Service.from_settings(Settings(database_url=url, grasps_per_part=4))
-    try:
-        return [
-            store_upload(service, sm.export(mesh, "stl"), "stl", name=name, category=None,
-                         grasps_per_part=4, mu=0.5)[0].row.id
-            for name, mesh in meshes
-        ]  # fmt: skip
-    finally:
-        service.close()
-
-
 def _grasp_ids(client, object_id: int) -> list[int]:
     return [g["id"] for g in client.get(f"/objects/{object_id}/grasps").json()["grasps"]]
 
@@ -181,7 +166,7 @@ def _records_by_id(engine: sa.Engine) -> dict[int, bytes]:
 
 def test_migration_0007_down_and_up_keeps_ids_and_never_reuses_a_deleted_one(empty_url: str) -> None:
     upgrade(empty_url)
-    kept, gone = _store(empty_url, ("dumbbell", sm.dumbbell()), ("capsule", sm.capsule()))
+    kept, gone = sm.store_meshes(empty_url, ("dumbbell", sm.dumbbell()), ("capsule", sm.capsule()))
     engine = make_engine(empty_url)  # foreign keys on (SQLite), as the service runs
     with engine.begin() as db:
         db.execute(sa.text("DELETE FROM objects WHERE id = :i"), {"i": gone})
@@ -198,7 +183,7 @@ def test_migration_0007_down_and_up_keeps_ids_and_never_reuses_a_deleted_one(emp
     assert rows and all(rows[i] == before[i] for i in rows)  # the 0006 rows: same ids, same records
     assert after == rows
     assert counter == top > max(after)  # the deleted object's ids stay handed out
-    (new,) = _store(empty_url, ("capsule", sm.capsule()))
+    (new,) = sm.store_meshes(empty_url, ("capsule", sm.capsule()))
     engine = sa.create_engine(empty_url)
     with engine.connect() as db:
         first_new = db.execute(
@@ -211,7 +196,7 @@ def test_migration_0007_down_and_up_keeps_ids_and_never_reuses_a_deleted_one(emp
 
 def test_migration_0008_down_and_up_keeps_every_record_and_the_reported_normals(empty_url: str) -> None:
     upgrade(empty_url)
-    _store(empty_url, ("dumbbell", sm.dumbbell()), ("capsule", sm.capsule()))
+    sm.store_meshes(empty_url, ("dumbbell", sm.dumbbell()), ("capsule", sm.capsule()))
     engine = make_engine(empty_url)
     before = _records_by_id(engine)
 

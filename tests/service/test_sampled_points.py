@@ -17,21 +17,9 @@ from service.settings import Settings
 from service.store import packing, repositories
 from service.store.db import make_engine
 from service.store.migrate import alembic_config, upgrade
-from service.usecases import Service, delete_object, store_upload
+from service.usecases import Service, delete_object
 
 MESHES = (("dumbbell", sm.dumbbell()), ("capsule", sm.capsule()))
-
-
-def _store(url: str) -> list[int]:
-    service = Service.from_settings(Settings(database_url=url, grasps_per_part=4))
-    try:
-        return [
-            store_upload(service, sm.export(mesh, "stl"), "stl", name=name, category=None,
-                         grasps_per_part=4, mu=0.5)[0].row.id
-            for name, mesh in MESHES
-        ]  # fmt: skip
-    finally:
-        service.close()
 
 
 def _values(engine: sa.Engine) -> dict[int, tuple[int, bytes]]:
@@ -61,7 +49,7 @@ def test_stored_points_are_named_in_the_sample_and_read_back_bit_for_bit(
     upgrade(empty_url)
     engine = make_engine(empty_url)
     monkeypatch.setattr(repositories, "SAMPLED_POINTS_MAX_FACES", 0)  # every mesh too large: points held
-    held_ids = _store(empty_url)
+    held_ids = sm.store_meshes(empty_url, *MESHES)
     held = _values(engine)
     assert all(packing.sampled_by(v) is None and len(v) > 1000 for _, v in held.values())
     held_points = _read(engine)
@@ -71,7 +59,7 @@ def test_stored_points_are_named_in_the_sample_and_read_back_bit_for_bit(
     service.close()
     monkeypatch.undo()
     monkeypatch.setattr(repositories, "_SAMPLED_CACHE", repositories._SampledCache(64))
-    _store(empty_url)
+    sm.store_meshes(empty_url, *MESHES)
     named = _values(engine)
     assert len(named) == len(held)
     assert all(packing.sampled_by(v) == (0, 3000) and len(v) < 400 for _, v in named.values())
@@ -101,7 +89,7 @@ def test_points_drawn_otherwise_than_when_stored_are_told(
     empty_url: str, monkeypatch: pytest.MonkeyPatch, fresh_cache: None, caplog: pytest.LogCaptureFixture
 ) -> None:
     upgrade(empty_url)
-    _store(empty_url)
+    sm.store_meshes(empty_url, *MESHES)
     engine = make_engine(empty_url)
     true_sample = packing.object_sample
 
@@ -119,7 +107,7 @@ def test_points_drawn_otherwise_than_when_stored_are_told(
 
 def test_migration_0009_writes_the_points_both_ways(empty_url: str, fresh_cache: None) -> None:
     upgrade(empty_url)
-    _store(empty_url)
+    sm.store_meshes(empty_url, *MESHES)
     engine = make_engine(empty_url)
     head, points = _values(engine), _read(engine)
     assert all(packing.sampled_by(v) is not None for _, v in head.values())
