@@ -50,3 +50,24 @@ def test_a_different_seed_gives_different_grasps(catalog):
     a = plan_grasps(mesh, 20, rng=np.random.default_rng(5)).grasps
     b = plan_grasps(mesh, 20, rng=np.random.default_rng(6)).grasps
     assert not np.allclose(a.contacts, b.contacts, **CLOSE)
+
+
+def test_importing_gtp_first_keeps_numpy_off_its_avx512_loops():
+    """numpy's AVX-512 float64 loops (power, arctan2, exp, log, ...) round otherwise than the loops of
+    every other x86-64 machine; gtp, imported before numpy, turns them off so a mesh and seed give the
+    same parts on any machine. A user's own NPY_DISABLE_CPU_FEATURES entries are kept."""
+    import subprocess
+    import sys
+
+    code = (
+        "import os, gtp, numpy\n"
+        "from numpy.lib.introspect import opt_func_info\n"
+        "print(os.environ['NPY_DISABLE_CPU_FEATURES'])\n"
+        "print(opt_func_info(func_name='^power$', signature='float64')['power']['ddd']['current'])\n"
+    )
+    env = {"PATH": "/usr/bin:/bin", "NPY_DISABLE_CPU_FEATURES": "X86_V3"}
+    out = subprocess.run([sys.executable, "-W", "error", "-c", code], env=env, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    disabled, power_loop = out.stdout.split("\n")[:2]
+    assert disabled.split() == ["X86_V3", "X86_V4", "AVX512_ICL", "AVX512_SPR"]
+    assert "X86_V4" not in power_loop
