@@ -14,7 +14,7 @@ import fcl
 import numpy as np
 import trimesh
 
-from gtp import tol
+from gtp import box_screen, tol
 from gtp.grasps import perpendicular_basis
 from gtp.gripper import Gripper
 from gtp.rays import RayCaster
@@ -86,6 +86,20 @@ class TriangleGrid:
         self.table = np.zeros(shape, dtype=np.int64)
         self.table[1:, 1:, 1:] = touched.cumsum(0).cumsum(1).cumsum(2)
         self.margin = tol.SCREEN_MARGIN * float(np.linalg.norm(span))
+        # The triangles of each cell, for the box screen (gtp.box_screen) that settles most boxes.
+        starts, members = box_screen.cell_members(first, last - 1, self.dims)
+        eps = tol.BOX_SCREEN_EPS * float(np.linalg.norm(span))
+        # What box_screen.screen_boxes reads of the grid, in its order.
+        self.screen_arrays = (
+            np.ascontiguousarray(triangles),
+            starts,
+            members,
+            self.table,
+            self.low,
+            self.cell,
+            self.dims,
+            eps,
+        )
 
     def _cells(self, points: np.ndarray) -> np.ndarray:
         return np.clip(np.floor((points - self.low) / self.cell).astype(np.int64), 0, self.dims - 1)
@@ -105,31 +119,23 @@ class TriangleGrid:
 
 
 class CollisionChecker:
-    """fcl collision queries of gripper boxes against one mesh; build once per mesh and reuse.
+    """Collision queries of gripper boxes against one mesh; build once per mesh and reuse.
 
-    The mesh's BVH is built once. fcl tests box against triangles, so a box wholly inside the material
-    touches none: on a watertight mesh, box centres are also tested for containment. Boxes whose bounds
-    meet no triangle's bounds (TriangleGrid) are known to be free of triangles without asking fcl.
+    fcl decides every box the screen (gtp.box_screen, over the mesh's TriangleGrid) cannot: one that
+    certainly meets a triangle, or is certainly more than the screen's eps from every triangle, is
+    settled there; fcl is asked about the rest, against the triangles the box is unsure of (all others
+    are too far to change its answer), in a BVH built for that box. Boxes whose bounds meet no touched
+    cell of the grid are free without either. fcl tests box against triangles, so a box wholly inside
+    the material touches none: on a watertight mesh, box centres are also tested for containment.
     """
 
-    def __init__(
-        self, mesh: trimesh.Trimesh, grid: TriangleGrid | None = None, bvh: fcl.BVHModel | None = None
-    ):
-        """grid, bvh: the mesh's TriangleGrid and bvh_of(mesh) when already built, else built here."""
+    def __init__(self, mesh: trimesh.Trimesh, grid: TriangleGrid | None = None):
+        """grid: the mesh's TriangleGrid when already built, else built here."""
         self.mesh = mesh
-        self._object = fcl.CollisionObject(self.bvh_of(mesh) if bvh is None else bvh, fcl.Transform())
         self._request = fcl.CollisionRequest()
         self._watertight = bool(mesh.is_watertight)
         self._grid = TriangleGrid(mesh) if grid is None else grid
-
-    @staticmethod
-    def bvh_of(mesh: trimesh.Trimesh) -> fcl.BVHModel:
-        """The fcl BVH of the mesh's triangles."""
-        bvh = fcl.BVHModel()
-        bvh.beginModel(len(mesh.vertices), len(mesh.faces))
-        bvh.addSubModel(np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64))
-        bvh.endModel()
-        return bvh
+        self.fcl_calls = 0  # boxes the screen left to fcl, for benchmarks
 
     def collides(self, gripper: Gripper, poses: np.ndarray, *, margin: float = 0.0) -> np.ndarray:
         """(m,) bool: the gripper opened to max_opening, boxes grown by margin on every side, hits the mesh.
@@ -139,7 +145,6 @@ class CollisionChecker:
         poses = np.asanyarray(poses, dtype=np.float64).reshape(-1, 4, 4)
         extents, gripper_from_box = gripper.collision_geometry()
         grown = extents + 2 * margin  # (b, 3)
-        boxes = [fcl.CollisionObject(fcl.Box(*e), fcl.Transform()) for e in grown]
         world = np.einsum("mij,bjk->mbik", poses, gripper_from_box)  # (m, b, 4, 4) mesh_from_box
         reach = np.einsum("mbij,bj->mbi", np.abs(world[..., :3, :3]), grown / 2)  # (m, b, 3) half bounds
         centres = world[..., :3, 3]
@@ -147,31 +152,47 @@ class CollisionChecker:
             (centres - reach).reshape(-1, 3), (centres + reach).reshape(-1, 3)
         ).reshape(reach.shape[:2])
         # A pose collides when any of its boxes does, so the order boxes are asked in changes only how
-        # many fcl calls it takes: the largest box first (the palm, which meets the mesh far more often
-        # than the fingers), and a pose's other boxes only while it is still free.
+        # much work it takes: the largest box first (the palm, which meets the mesh far more often than
+        # the fingers), and a pose's other boxes only while it is still free.
         order = np.argsort(-np.prod(grown, axis=1), kind="stable")
         rows, ranks = np.nonzero(ask[:, order])  # row-major: each pose's boxes, largest first
         cols = order[ranks]
-        rotations = list(np.ascontiguousarray(world[rows, cols, :3, :3]))
-        translations = list(np.ascontiguousarray(world[rows, cols, :3, 3]))
-        found = [False] * len(poses)  # a list: indexing it in the loop is cheaper than a numpy array's
-        target, request = self._object, self._request
-        for i, b, rotation, translation in zip(
-            rows.tolist(), cols.tolist(), rotations, translations, strict=True
-        ):
-            if found[i]:
+        rotations = np.ascontiguousarray(world[rows, cols, :3, :3])
+        translations = np.ascontiguousarray(world[rows, cols, :3, 3])
+        halves = np.ascontiguousarray(grown[cols] / 2)
+        grid = self._grid.screen_arrays
+        state = box_screen.screen_boxes(rows, rotations, translations, halves, grid)
+        hit = np.zeros(len(poses), dtype=bool)
+        hit[rows[state == box_screen.HIT]] = True
+        for at in np.flatnonzero(state == box_screen.UNSURE):
+            i = rows[at]
+            if hit[i]:
                 continue
-            box = boxes[b]
-            box.setRotation(rotation)
-            box.setTranslation(translation)
-            if fcl.collide(box, target, request, fcl.CollisionResult()):
-                found[i] = True
-        hit = np.array(found, dtype=bool)
+            near = box_screen.unsure_triangles(rotations[at], translations[at], halves[at], grid)
+            hit[i] = self._fcl_collides(grown[cols[at]], rotations[at], translations[at], grid[0][near])
         if self._watertight and not hit.all():
             free = np.flatnonzero(~hit)
             inside = self.mesh.contains(centres[free].reshape(-1, 3)).reshape(len(free), -1).any(axis=1)
             hit[free[inside]] = True
         return hit
+
+    def _fcl_collides(
+        self, extents: np.ndarray, rotation: np.ndarray, translation: np.ndarray, triangles: np.ndarray
+    ) -> bool:
+        """fcl's answer for one box (extents, mesh_from_box rotation and translation) against (t, 3, 3)
+        triangles."""
+        self.fcl_calls += 1
+        if len(triangles) == 0:
+            return False
+        bvh = fcl.BVHModel()
+        bvh.beginModel(3 * len(triangles), len(triangles))
+        bvh.addSubModel(
+            triangles.reshape(-1, 3), np.arange(3 * len(triangles), dtype=np.int64).reshape(-1, 3)
+        )
+        bvh.endModel()
+        box = fcl.CollisionObject(fcl.Box(*extents), fcl.Transform(rotation, translation))
+        target = fcl.CollisionObject(bvh, fcl.Transform())
+        return bool(fcl.collide(box, target, self._request, fcl.CollisionResult()))
 
     def clearance(self, gripper: Gripper, poses: np.ndarray, free: np.ndarray | None = None) -> np.ndarray:
         """(m,) float lower bound on the opened gripper's distance to the mesh, from inflated-box checks.

@@ -62,3 +62,6 @@ NONZERO_LENGTH = 1e-9
 # (relative to the bounding diagonal) a box's bounds are grown before they are compared with it.
 SCREEN_CELLS = 64
 SCREEN_MARGIN = 1e-6
+# The box screen (gtp.box_screen) trusts a gap or an overlap only when it is wider than this fraction of
+# the mesh's bounding diagonal; closer calls go to fcl.
+BOX_SCREEN_EPS = 1e-5

@@ -8,9 +8,9 @@ the faces it holds (memory grows with them: measured 9 MB for a 16k-face mesh, 1
 Everything kept is only read afterwards; the segmentation's arrays are made read-only.
 
 A large mesh (helper_faces faces or more) is segmented in a helper process, one per server process,
-while the request's own thread builds the ray and collision structures: fcl and Embree hold the
-interpreter lock while they build, so only another process can overlap them (on a 116k-face scan about
-1 s of building beside 0.5 s of segmentation). The helper segments the same vertices, faces and seed with
+while the request's own thread builds the ray caster: Embree holds the interpreter lock while it builds,
+so only another process can overlap the two (the helper also builds the collision checker's triangle
+grid and the mass properties). The helper segments the same vertices, faces and seed with
 the same code, so the segmentation is the one the request would have computed (service.helper). The
 helper is started by the first large mesh, which is prepared in-process while it starts, as is a large
 mesh that comes while the helper is busy with another; a helper that fails is replaced and the mesh is
@@ -37,8 +37,9 @@ from service.helper import Helper, HelperFailed
 
 @dataclass(frozen=True)
 class Prepared:
-    """A query mesh ready for transfer: its segmentation and, built on first use, its ray caster and
-    collision checker (one BVH each) and its centre of mass and mass (gtp.simulation.mass_properties)."""
+    """A query mesh ready for transfer: its segmentation and, built on first use, its ray caster (an
+    Embree BVH), its collision checker (a triangle grid) and its centre of mass and mass
+    (gtp.simulation.mass_properties)."""
 
     segmentation: Segmentation
     mesh: trimesh.Trimesh
@@ -105,16 +106,15 @@ def _prepare(mesh: trimesh.Trimesh, seed: int, helper_faces: int) -> Prepared:
 
 def _prepare_beside(mesh: trimesh.Trimesh, seed: int) -> Prepared:
     """Prepared with the helper segmenting (and building the grid and mass properties) while this
-    thread builds the Embree scene and the fcl BVH."""
+    thread builds the Embree scene."""
     _HELPER.send(np.asarray(mesh.vertices), np.asarray(mesh.faces), seed)  # all sent before building
     try:
         caster = RayCaster(mesh)
-        bvh = CollisionChecker.bvh_of(mesh)
     except BaseException:
         _HELPER.stop()  # its answer, never read, would be taken for the next task's
         raise
     segmentation, grid, body = _HELPER.answer()
-    built = {"caster": caster, "checker": CollisionChecker(mesh, grid=grid, bvh=bvh), "body": body}
+    built = {"caster": caster, "checker": CollisionChecker(mesh, grid=grid), "body": body}
     return Prepared(_frozen(segmentation), mesh, built, threading.Lock())
 
 

@@ -307,7 +307,7 @@ def transfer_mesh(
         for part, rs in zip(segmentation.parts, ranked, strict=True)
     ]
     clock.lap("match")
-    # One BVH of the query for rays and one for collisions, shared by every transfer and plan below.
+    # The query's ray caster and collision checker, shared by every transfer and plan below.
     caster, checker = prepared.caster, prepared.checker
     landed, attempted = _carry_over(
         mesh, caster, segmentation, ranked, stored, gripper_width=hand.max_opening, mu=mu, method=method

@@ -216,10 +216,10 @@ def test_a_request_that_fails_while_the_helper_works_leaves_no_answer_for_the_ne
     _helper_up()
 
     def broken(_mesh):
-        raise MemoryError("no room for the BVH")
+        raise MemoryError("no room for the ray caster")
 
     with monkeypatch.context() as patch:
-        patch.setattr(mc.CollisionChecker, "bvh_of", staticmethod(broken))
+        patch.setattr(mc, "RayCaster", broken)
         with pytest.raises(MemoryError):
             cache.prepare(mesh, 0)  # the helper was sent the dumbbell, and is never asked for its answer
     _helper_up()

@@ -1,0 +1,112 @@
+"""The box screen settles collision checks only where fcl would answer the same (gtp.box_screen)."""
+
+from __future__ import annotations
+
+import fcl
+import numpy as np
+import pytest
+import trimesh
+from scipy.spatial.transform import Rotation
+
+from gtp import box_screen
+from gtp.grasps import plan_grasps
+from gtp.gripper import get_gripper
+from gtp.poses import CollisionChecker, TriangleGrid, poses_from_contacts, roll_angles
+
+
+def _whole_mesh(mesh: trimesh.Trimesh) -> fcl.CollisionObject:
+    bvh = fcl.BVHModel()
+    bvh.beginModel(len(mesh.vertices), len(mesh.faces))
+    bvh.addSubModel(np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64))
+    bvh.endModel()
+    return fcl.CollisionObject(bvh, fcl.Transform())
+
+
+def _fcl(target: fcl.CollisionObject, rotation: np.ndarray, centre: np.ndarray, half: np.ndarray) -> bool:
+    box = fcl.CollisionObject(fcl.Box(*(2 * half)), fcl.Transform(rotation, centre))
+    return fcl.collide(box, target, fcl.CollisionRequest(), fcl.CollisionResult()) > 0
+
+
+def _boxes_near(mesh: trimesh.Trimesh, n: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """n boxes of 2-60 mm sides in random orientations, centred within about 2 cm of the surface."""
+    rng = np.random.default_rng(seed)
+    points, _ = trimesh.sample.sample_surface(mesh, n, seed=seed)
+    centres = points + rng.normal(scale=0.02, size=(n, 3))
+    rotations = Rotation.random(n, random_state=seed).as_matrix()
+    halves = rng.uniform(0.001, 0.03, size=(n, 3))
+    return np.ascontiguousarray(rotations), np.ascontiguousarray(centres), halves
+
+
+def _screen(grid: TriangleGrid, rotations, centres, halves) -> np.ndarray:
+    rows = np.arange(len(rotations))
+    return box_screen.screen_boxes(rows, rotations, centres, halves, grid.screen_arrays)
+
+
+def _check_against_fcl(mesh: trimesh.Trimesh, n: int, seed: int) -> np.ndarray:
+    grid, target = TriangleGrid(mesh), _whole_mesh(mesh)
+    rotations, centres, halves = _boxes_near(mesh, n, seed)
+    state = _screen(grid, rotations, centres, halves)
+    truth = np.array([_fcl(target, r, c, h) for r, c, h in zip(rotations, centres, halves, strict=True)])
+    assert not np.any(truth[state == box_screen.HIT] == False)  # noqa: E712  (every certain hit is fcl's)
+    assert not np.any(truth[state == box_screen.APART])  # every certain miss is fcl's
+    for at in np.flatnonzero(state == box_screen.UNSURE):  # fcl on the unsure triangles alone agrees
+        near = box_screen.unsure_triangles(rotations[at], centres[at], halves[at], grid.screen_arrays)
+        alone = trimesh.Trimesh(
+            grid.screen_arrays[0][near].reshape(-1, 3), np.arange(3 * len(near)).reshape(-1, 3)
+        )
+        assert _fcl(_whole_mesh(alone), rotations[at], centres[at], halves[at]) == truth[at]
+    return state
+
+
+@pytest.mark.parametrize("name", ["screwdriver", "mug", "ring band"])
+def test_the_screen_agrees_with_fcl_box_for_box_on_catalog_objects(catalog, name):
+    state = _check_against_fcl(catalog[name].mesh, 1500, seed=4)
+    # Both answers occur, and the screen leaves few boxes to fcl.
+    assert (state == box_screen.HIT).sum() > 100 and (state == box_screen.APART).sum() > 100
+    assert (state == box_screen.UNSURE).mean() < 0.02
+
+
+@pytest.mark.parametrize("name", ["objsim_teapot", "wt_hammer"])
+def test_the_screen_agrees_with_fcl_box_for_box_on_real_scans(real_mesh, name):
+    state = _check_against_fcl(real_mesh(name), 1500, seed=5)
+    assert (state == box_screen.UNSURE).mean() < 0.02
+
+
+def test_a_box_grazing_a_face_is_left_to_fcl():
+    """A box whose face lies on the mesh's face (a touch, no gap, no overlap) is neither a certain hit
+    nor a certain miss: the checker asks fcl, and answers as fcl does."""
+    mesh = trimesh.creation.box((0.1, 0.1, 0.1))  # faces at +-0.05
+    half = np.array([0.01, 0.01, 0.01])
+    rotation, centre = np.eye(3), np.array([0.0, 0.0, 0.06])  # its lower face on the top face, z = 0.05
+    state = _screen(TriangleGrid(mesh), rotation[None], centre[None], half[None])
+    assert state[0] == box_screen.UNSURE
+    tilted = Rotation.from_euler("xyz", [0.3, 0.2, 0.1]).as_matrix()
+    lifted = np.array([0.0, 0.0, 0.05 + np.abs(tilted[2]) @ half + 1e-3])  # 1 mm above: certainly apart
+    sunk = np.array([0.0, 0.0, 0.05])  # half in: certainly a hit
+    state = _screen(
+        TriangleGrid(mesh), np.stack([tilted, tilted]), np.stack([lifted, sunk]), np.stack([half, half])
+    )
+    assert state.tolist() == [box_screen.APART, box_screen.HIT]
+
+
+def test_the_checker_answers_as_fcl_alone_on_a_watertight_object(catalog):
+    """Poses of the real gripper all around a closed catalog object, plain and with a margin: the
+    screened checker gives fcl's answer (with the containment test for boxes inside the material)."""
+    mesh = catalog["mug"].mesh
+    assert mesh.is_watertight
+    gripper = get_gripper("robotiq-2f85")
+    contacts = plan_grasps(mesh, 60, rng=np.random.default_rng(8)).grasps.contacts  # antipodal pairs
+    poses = poses_from_contacts(contacts, gripper.centre_depth, roll_angles(6)).reshape(-1, 4, 4)
+    checker, target = CollisionChecker(mesh), _whole_mesh(mesh)
+    extents, gripper_from_box = gripper.collision_geometry()
+    for margin in (0.0, 0.005):
+        expected = np.zeros(len(poses), dtype=bool)
+        for i, pose in enumerate(poses):
+            for e, local in zip(extents, gripper_from_box, strict=True):
+                world = pose @ local
+                expected[i] |= _fcl(target, world[:3, :3], world[:3, 3], e / 2 + margin)
+        centres = np.einsum("mij,bj->mbi", poses[:, :3, :], gripper_from_box[:, :, 3]).reshape(-1, 3)
+        expected |= mesh.contains(centres).reshape(len(poses), -1).any(axis=1)
+        got = checker.collides(gripper, poses, margin=margin)
+        assert 0 < got.sum() < len(poses)
+        assert np.array_equal(got, expected)
