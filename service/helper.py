@@ -3,7 +3,7 @@
 `python -m service.helper` reads tasks from standard input and writes answers on the standard output it
 started with (anything else the process prints goes to standard error). Each message is one pickle:
 the helper first writes "ready" once gtp is imported and compiled, then, per task (vertices, faces,
-seed), ("ok", (segmentation, triangle grid, mass properties)) or ("error", text). It exits at the end of
+seed), ("ok", (segmentation, mass properties)) or ("error", text). It exits at the end of
 its input, so it never outlives the process that started it.
 
 A plain subprocess rather than multiprocessing: multiprocessing's spawn and forkserver children import
@@ -23,17 +23,16 @@ from typing import IO, Any
 import numpy as np
 
 
-def prepare(vertices: np.ndarray, faces: np.ndarray, seed: int) -> tuple[Any, Any, Any]:
-    """The segmentation, the collision checker's triangle grid and the mass properties of the mesh of
-    these arrays, built as gtp.meshfile builds a loaded mesh."""
+def prepare(vertices: np.ndarray, faces: np.ndarray, seed: int) -> tuple[Any, Any]:
+    """The segmentation and the mass properties of the mesh of these arrays, built as gtp.meshfile
+    builds a loaded mesh."""
     import trimesh
 
-    from gtp.poses import TriangleGrid
     from gtp.segmentation import segment_mesh
     from gtp.simulation import mass_properties
 
     mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False, validate=False)
-    return segment_mesh(mesh, seed=seed), TriangleGrid(mesh), mass_properties(mesh)
+    return segment_mesh(mesh, seed=seed), mass_properties(mesh)
 
 
 def _warm_up() -> None:
@@ -112,7 +111,7 @@ class Helper:
             self.stop()
             raise HelperFailed(f"the helper process stopped: {error}") from error
 
-    def answer(self) -> tuple[Any, Any, Any]:
+    def answer(self) -> tuple[Any, Any]:
         """The answer to the task sent; HelperFailed when the helper died or the task failed there."""
         process = self._process
         assert process is not None and process.stdout is not None

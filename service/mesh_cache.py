@@ -8,9 +8,9 @@ the faces it holds (memory grows with them: measured 9 MB for a 16k-face mesh, 1
 Everything kept is only read afterwards; the segmentation's arrays are made read-only.
 
 A large mesh (helper_faces faces or more) is segmented in a helper process, one per server process,
-while the request's own thread builds the ray caster: Embree holds the interpreter lock while it builds,
-so only another process can overlap the two (the helper also builds the collision checker's triangle
-grid and the mass properties). The helper segments the same vertices, faces and seed with
+while the request's own thread builds the ray caster and the collision checker: Embree holds the
+interpreter lock while it builds, so only another process can overlap them with segmentation (the
+helper also finds the mass properties). The helper segments the same vertices, faces and seed with
 the same code, so the segmentation is the one the request would have computed (service.helper). The
 helper is started by the first large mesh, which is prepared in-process while it starts, as is a large
 mesh that comes while the helper is busy with another; a helper that fails is replaced and the mesh is
@@ -105,16 +105,16 @@ def _prepare(mesh: trimesh.Trimesh, seed: int, helper_faces: int) -> Prepared:
 
 
 def _prepare_beside(mesh: trimesh.Trimesh, seed: int) -> Prepared:
-    """Prepared with the helper segmenting (and building the grid and mass properties) while this
-    thread builds the Embree scene."""
+    """Prepared with the helper segmenting (and finding the mass properties) while this thread builds
+    the Embree scene and the collision checker's grid."""
     _HELPER.send(np.asarray(mesh.vertices), np.asarray(mesh.faces), seed)  # all sent before building
     try:
-        caster = RayCaster(mesh)
+        caster, checker = RayCaster(mesh), CollisionChecker(mesh)
     except BaseException:
         _HELPER.stop()  # its answer, never read, would be taken for the next task's
         raise
-    segmentation, grid, body = _HELPER.answer()
-    built = {"caster": caster, "checker": CollisionChecker(mesh, grid=grid), "body": body}
+    segmentation, body = _HELPER.answer()
+    built = {"caster": caster, "checker": checker, "body": body}
     return Prepared(_frozen(segmentation), mesh, built, threading.Lock())
 
 
