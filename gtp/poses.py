@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import fcl
 import numpy as np
 import trimesh
+from scipy import ndimage
 
 from gtp import box_screen, tol
 from gtp.grasps import perpendicular_basis
@@ -136,6 +137,7 @@ class CollisionChecker:
         self._watertight = bool(mesh.is_watertight)
         self._grid = TriangleGrid(mesh) if grid is None else grid
         self.fcl_calls = 0  # boxes the screen left to fcl, for benchmarks
+        self._regions: tuple[np.ndarray, np.ndarray] | None = None  # _free_regions, on first use
 
     def collides(self, gripper: Gripper, poses: np.ndarray, *, margin: float = 0.0) -> np.ndarray:
         """(m,) bool: the gripper opened to max_opening, boxes grown by margin on every side, hits the mesh.
@@ -172,9 +174,48 @@ class CollisionChecker:
             hit[i] = self._fcl_collides(grown[cols[at]], rotations[at], translations[at], grid[0][near])
         if self._watertight and not hit.all():
             free = np.flatnonzero(~hit)
-            inside = self.mesh.contains(centres[free].reshape(-1, 3)).reshape(len(free), -1).any(axis=1)
+            inside = self._contains(centres[free].reshape(-1, 3)).reshape(len(free), -1).any(axis=1)
             hit[free[inside]] = True
         return hit
+
+    def _contains(self, points: np.ndarray) -> np.ndarray:
+        """(n,) bool: the (watertight) mesh's contains for (n, 3) points, asked of trimesh only for points
+        near a triangle. A region of grid cells that neither hold a triangle nor border a cell that does
+        lies wholly on one side of the surface, so each such region is asked once, at one cell's centre;
+        a region that reaches the grid's edge is outside, as is every point beyond the grid."""
+        if self._regions is None:
+            self._regions = self._free_regions()
+        labels, side = self._regions
+        grid = self._grid
+        index = np.floor((points - grid.low) / grid.cell).astype(np.int64)
+        beyond = np.any((index < 0) | (index >= grid.dims), axis=1)
+        index = np.clip(index, 0, grid.dims - 1)
+        label = np.where(beyond, 0, labels[index[:, 0], index[:, 1], index[:, 2]])
+        inside = side[label]
+        ask = (label == 0) & ~beyond
+        if ask.any():
+            inside[ask] = self.mesh.contains(points[ask])
+        return inside
+
+    def _free_regions(self) -> tuple[np.ndarray, np.ndarray]:
+        """(labels, side): the grid's cells labelled by region of cells free of triangles and of their
+        neighbours (0: not free), and whether each region (by label) is inside the mesh."""
+        grid = self._grid
+        starts = grid.screen_arrays[1]
+        touched = (np.diff(starts) > 0).reshape(tuple(int(d) for d in grid.dims))
+        free = ~ndimage.binary_dilation(touched, iterations=1)
+        labels, count = ndimage.label(free)  # 6-connected: regions meet across cell faces
+        rim = np.unique(np.concatenate([
+            labels[[0, -1]].ravel(), labels[:, [0, -1]].ravel(), labels[:, :, [0, -1]].ravel()
+        ]))  # fmt: skip
+        side = np.zeros(count + 1, dtype=bool)
+        inner = np.setdiff1d(np.arange(1, count + 1), rim)
+        if len(inner):
+            flat = labels.ravel()
+            present, first = np.unique(flat, return_index=True)  # each label's first cell
+            cells = np.stack(np.unravel_index(first[np.searchsorted(present, inner)], labels.shape), axis=1)
+            side[inner] = self.mesh.contains(grid.low + (cells + 0.5) * grid.cell)
+        return labels, side
 
     def _fcl_collides(
         self, extents: np.ndarray, rotation: np.ndarray, translation: np.ndarray, triangles: np.ndarray

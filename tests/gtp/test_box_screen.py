@@ -110,3 +110,33 @@ def test_the_checker_answers_as_fcl_alone_on_a_watertight_object(catalog):
         got = checker.collides(gripper, poses, margin=margin)
         assert 0 < got.sum() < len(poses)
         assert np.array_equal(got, expected)
+
+
+def _hollow_box() -> trimesh.Trimesh:
+    """A closed 10 cm box with a closed 6 cm void inside it (the void's faces turned inwards)."""
+    outer, inner = trimesh.creation.box((0.1, 0.1, 0.1)), trimesh.creation.box((0.06, 0.06, 0.06))
+    inner.invert()
+    return trimesh.util.concatenate([outer, inner])
+
+
+@pytest.mark.parametrize("name", ["mug", "bottle", "hollow box"])
+def test_containment_by_region_is_trimesh_containment(catalog, name):
+    """Box centres inside the material count as collisions; the checker asks trimesh only near the
+    surface and answers by region elsewhere, with the same answers (the hollow box's void is outside)."""
+    mesh = _hollow_box() if name == "hollow box" else catalog[name].mesh
+    assert mesh.is_watertight
+    rng = np.random.default_rng(11)
+    low, high = mesh.bounds
+    points = rng.uniform(low - 0.2 * (high - low), high + 0.2 * (high - low), size=(4000, 3))
+    checker = CollisionChecker(mesh)
+    got = checker._contains(points)
+    assert np.array_equal(got, mesh.contains(points))
+    assert 0 < got.sum() < len(points)
+    labels, _ = checker._regions
+    index = np.floor((points - checker._grid.low) / checker._grid.cell).astype(np.int64)
+    inside_grid = np.all((index >= 0) & (index < checker._grid.dims), axis=1)
+    index = index[inside_grid]
+    # Most points inside the grid were answered by their region, not by trimesh.
+    assert (labels[index[:, 0], index[:, 1], index[:, 2]] > 0).mean() > 0.5
+    if name == "hollow box":
+        assert not checker._contains(np.zeros((1, 3)))[0]  # the void's centre
