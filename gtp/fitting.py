@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import os
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -210,9 +212,42 @@ def _solve_lm(problems: list[tuple[np.ndarray, np.ndarray]]) -> list[_Solved]:
     counts = np.array([len(unit) for unit, _ in problems], dtype=np.int64)
     bases = np.array([base for _, base in problems])
     x0, lower, upper = (np.array(v) for v in zip(*(_start(u, b) for u, b in problems), strict=True))
-    x, cost, ok = fitting_lm.solve_batch(points, counts, bases, x0, lower, upper, LM_MAX_ITER)
+    x, cost, ok = _solve_in_threads(points, counts, bases, x0, lower, upper)
     rotations = _world_rotations(bases, x)
     return [(x[i], float(cost[i]), bool(ok[i]), rotations[i]) for i in range(len(problems))]
+
+
+# The compiled solver releases the interpreter lock, so a batch's problems are solved on this many
+# threads at once (each problem alone, as before: the answers do not depend on the split).
+FIT_THREADS = min(4, os.cpu_count() or 1)
+_FIT_POOL = (
+    ThreadPoolExecutor(max_workers=FIT_THREADS, thread_name_prefix="gtp-fit") if FIT_THREADS > 1 else None
+)
+
+
+def _solve_in_threads(
+    points: np.ndarray, counts: np.ndarray, bases: np.ndarray, x0: np.ndarray, lower: np.ndarray,
+    upper: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+    """fitting_lm.solve_batch of the problems, dealt round-robin to FIT_THREADS threads."""
+    shares = min(FIT_THREADS, len(counts))
+    if _FIT_POOL is None or shares < 2:
+        return fitting_lm.solve_batch(points, counts, bases, x0, lower, upper, LM_MAX_ITER)
+    picks = [np.arange(start, len(counts), shares) for start in range(shares)]
+    jobs = [
+        _FIT_POOL.submit(
+            fitting_lm.solve_batch, points[i], counts[i], bases[i], x0[i], lower[i], upper[i], LM_MAX_ITER
+        )
+        for i in picks
+    ]
+    x, cost, ok = (
+        np.empty((len(counts), fitting_lm.N_PARAMS)),
+        np.empty(len(counts)),
+        np.empty(len(counts), bool),
+    )
+    for i, job in zip(picks, jobs, strict=True):
+        x[i], cost[i], ok[i] = job.result()
+    return x, cost, ok
 
 
 def _solve_scipy(unit: np.ndarray, base: np.ndarray, solver: str) -> _Solved:
