@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 try:
@@ -13,10 +15,13 @@ except ImportError as exc:  # pragma: no cover - exercised only on a broken inst
     ) from exc
 
 import trimesh
-from trimesh import intersections, util
+from numba import njit
+from trimesh import util
 from trimesh.ray.ray_pyembree import RayMeshIntersector
 
 from gtp import tol
+
+_TOL_ZERO = util.TOL_ZERO
 
 
 class RayCaster:
@@ -51,20 +56,12 @@ class RayCaster:
         hit, locations, faces = _no_hits(m)
         if m == 0:
             return hit, locations, faces
-        directions = util.unitize(directions)
+        directions = _unitize(np.ascontiguousarray(directions))
         query = self._scene.run(origins, directions)
-        rays = np.flatnonzero(query != -1)
-        tris = query[rays].astype(np.int64)
-        where, ok = intersections.planes_lines(
-            plane_origins=self._plane_origins[tris],
-            plane_normals=self.face_normals[tris],
-            line_origins=origins[rays],
-            line_directions=directions[rays],
-        )
-        rays, tris = rays[ok], tris[ok]
-        hit[rays] = True
-        locations[rays] = where
-        faces[rays] = tris
+        _locate(
+            np.asarray(query, dtype=np.int64), self._plane_origins, self.face_normals,
+            np.ascontiguousarray(origins), directions, hit, locations, faces,
+        )  # fmt: skip
         return hit, locations, faces
 
     def first_hits_of(
@@ -90,6 +87,56 @@ class RayCaster:
             origins, directions, multiple_hits=True, return_locations=True
         )
         return np.asarray(index_ray, dtype=np.int64), np.asarray(where), np.asarray(index_tri, dtype=np.int64)
+
+
+# trimesh's unitize and planes_lines, compiled, operation for operation in the same order, so the same
+# bits (tests/gtp/test_rays.py compares them): each row's dot product of three terms summed left to right,
+# as numpy's dot with a vector of ones sums them; no fused multiply-adds (numba contracts none).
+_PARALLEL = 1e-5  # planes_lines: a line this close to parallel to its plane does not meet it
+
+
+@njit(cache=True, nogil=True)
+def _unitize(vectors: np.ndarray) -> np.ndarray:
+    """(m, 3) float rows scaled to unit length (rows of length TOL_ZERO or less kept as they are)."""
+    out = np.empty_like(vectors)
+    for i in range(len(vectors)):
+        x, y, z = vectors[i, 0], vectors[i, 1], vectors[i, 2]
+        norm = math.sqrt(x * x + y * y + z * z)
+        scale = 1.0 / norm if norm > _TOL_ZERO else norm
+        out[i, 0], out[i, 1], out[i, 2] = x * scale, y * scale, z * scale
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _locate(
+    query: np.ndarray,
+    plane_origins: np.ndarray,
+    normals: np.ndarray,
+    origins: np.ndarray,
+    directions: np.ndarray,
+    hit: np.ndarray,
+    locations: np.ndarray,
+    faces: np.ndarray,
+) -> None:
+    """Where each ray meets the plane of the face Embree reported (query: face or -1), written into hit,
+    locations and faces for the rays that meet it."""
+    for i in range(len(query)):
+        t = query[i]
+        if t == -1:
+            continue
+        a = (plane_origins[t, 0] - origins[i, 0]) * normals[t, 0]
+        b = (plane_origins[t, 1] - origins[i, 1]) * normals[t, 1]
+        c = (plane_origins[t, 2] - origins[i, 2]) * normals[t, 2]
+        along = a + b + c
+        toward = directions[i, 0] * normals[t, 0] + directions[i, 1] * normals[t, 1]
+        toward = toward + directions[i, 2] * normals[t, 2]
+        if not abs(toward) > _PARALLEL:
+            continue
+        distance = along / toward
+        for k in range(3):
+            locations[i, k] = directions[i, k] * distance + origins[i, k]
+        hit[i] = True
+        faces[i] = t
 
 
 def _no_hits(m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -139,3 +186,11 @@ def _draw(
     tri = triangles[chosen]  # (n, 3, 3)
     points = tri[:, 0] + bary[:, :1] * (tri[:, 1] - tri[:, 0]) + bary[:, 1:] * (tri[:, 2] - tri[:, 0])
     return points, chosen
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's disk cache) the first-hit steps now rather than in the first cast."""
+    hit, locations, faces = _no_hits(1)
+    unit = _unitize(np.ones((1, 3)))
+    zeros = np.zeros((1, 3))
+    _locate(np.zeros(1, dtype=np.int64), zeros, unit, zeros, unit, hit, locations, faces)

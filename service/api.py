@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from fastapi import FastAPI
 
-from gtp import box_screen, fitting_lm, similarity
+from gtp import box_screen, fitting_lm, rays, similarity
 from service.admission import Admission, HeavyRequests
 from service.limits import KeyGate, UploadLimit
 from service.openapi import install_openapi
@@ -22,6 +22,7 @@ def create_app(settings: Settings | None = None, service: Service | None = None)
     fitting_lm.warm_up()
     similarity.warm_up()
     box_screen.warm_up()
+    rays.warm_up()
     s = service.settings
     app = FastAPI(
         title="gtp: grasp transfer by parts",
