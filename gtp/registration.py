@@ -6,6 +6,7 @@ import itertools
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from scipy.spatial import cKDTree
 
 from gtp.budget import check_budget
@@ -89,15 +90,29 @@ def _best_layout(
         mapped = src_screen @ linear.T + offset
         # Nearest-point distances both ways from one table of squared distances, summed per coordinate
         # in the order a k-d tree sums them: the same numbers, without building a tree per layout.
-        dx, dy, dz = (mapped[:, i, None] - dst_screen[None, :, i] for i in range(3))
-        squared = dx * dx + dy * dy + dz * dz
-        forward = np.sqrt(squared.min(axis=1)).mean()
-        backward = np.sqrt(squared.min(axis=0)).mean()
+        forward_sq, backward_sq = _nearest_squared(np.ascontiguousarray(mapped), dst_screen)
+        forward = np.sqrt(forward_sq).mean()
+        backward = np.sqrt(backward_sq).mean()
         score = 0.5 * (forward + backward)
         if best is None or score < best.residual:
             best = PartAlignment(linear, offset, float(score))
     assert best is not None
     return best
+
+
+@njit(cache=True, nogil=True)
+def _nearest_squared(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(n,) squared distance from each of (n, 3) a to its nearest of (m, 3) b, and (m,) the other way;
+    each squared distance summed x, y, z in that order, as a k-d tree sums it."""
+    forward = np.full(len(a), np.inf)
+    backward = np.full(len(b), np.inf)
+    for i in range(len(a)):
+        for j in range(len(b)):
+            dx, dy, dz = a[i, 0] - b[j, 0], a[i, 1] - b[j, 1], a[i, 2] - b[j, 2]
+            squared = dx * dx + dy * dy + dz * dz
+            forward[i] = min(forward[i], squared)
+            backward[j] = min(backward[j], squared)
+    return forward, backward
 
 
 def _trimmed_icp(start: PartAlignment, src: np.ndarray, dst: np.ndarray) -> PartAlignment:
@@ -135,3 +150,9 @@ def align_parts(
     src = subsample(np.asarray(source_points, dtype=np.float64), MAX_ALIGN_POINTS)
     dst = subsample(np.asarray(target_points, dtype=np.float64), MAX_ALIGN_POINTS)
     return _trimmed_icp(_best_layout(source, src, target, dst), src, dst)
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's disk cache) the nearest-point table now rather than in a request."""
+    points = np.zeros((2, 3))
+    _nearest_squared(points, points)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from fastapi import FastAPI
 
-from gtp import box_screen, fitting_lm, rays, similarity
+from gtp import box_screen, fitting_lm, rays, registration, similarity
 from service.admission import Admission, HeavyRequests
 from service.limits import KeyGate, UploadLimit
 from service.openapi import install_openapi
@@ -23,6 +23,7 @@ def create_app(settings: Settings | None = None, service: Service | None = None)
     similarity.warm_up()
     box_screen.warm_up()
     rays.warm_up()
+    registration.warm_up()
     s = service.settings
     app = FastAPI(
         title="gtp: grasp transfer by parts",
