@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import threading
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -218,10 +219,11 @@ def _solve_lm(problems: list[tuple[np.ndarray, np.ndarray]]) -> list[_Solved]:
 
 
 # The compiled solver releases the interpreter lock, so a batch's problems are solved on this many
-# threads at once (each problem alone, as before: the answers do not depend on the split).
+# threads at once: the calling one and a pool of the others (each problem alone, as without threads:
+# the answers do not depend on which thread solves what).
 FIT_THREADS = min(4, os.cpu_count() or 1)
 _FIT_POOL = (
-    ThreadPoolExecutor(max_workers=FIT_THREADS, thread_name_prefix="gtp-fit") if FIT_THREADS > 1 else None
+    ThreadPoolExecutor(max_workers=FIT_THREADS - 1, thread_name_prefix="gtp-fit") if FIT_THREADS > 1 else None
 )
 
 
@@ -229,24 +231,31 @@ def _solve_in_threads(
     points: np.ndarray, counts: np.ndarray, bases: np.ndarray, x0: np.ndarray, lower: np.ndarray,
     upper: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
-    """fitting_lm.solve_batch of the problems, dealt round-robin to FIT_THREADS threads."""
-    shares = min(FIT_THREADS, len(counts))
-    if _FIT_POOL is None or shares < 2:
+    """fitting_lm.solve_batch of the problems, one at a time on FIT_THREADS threads (this one and the
+    pool's), each taking the next problem when it is done with its last."""
+    n = len(counts)
+    if _FIT_POOL is None or n < 2:
         return fitting_lm.solve_batch(points, counts, bases, x0, lower, upper, LM_MAX_ITER)
-    picks = [np.arange(start, len(counts), shares) for start in range(shares)]
-    jobs = [
-        _FIT_POOL.submit(
-            fitting_lm.solve_batch, points[i], counts[i], bases[i], x0[i], lower[i], upper[i], LM_MAX_ITER
-        )
-        for i in picks
-    ]
-    x, cost, ok = (
-        np.empty((len(counts), fitting_lm.N_PARAMS)),
-        np.empty(len(counts)),
-        np.empty(len(counts), bool),
-    )
-    for i, job in zip(picks, jobs, strict=True):
-        x[i], cost[i], ok[i] = job.result()
+    x, cost, ok = np.empty((n, fitting_lm.N_PARAMS)), np.empty(n), np.empty(n, dtype=bool)
+    queue = iter(range(n))
+    lock = threading.Lock()
+
+    def work() -> None:
+        while True:
+            with lock:
+                i = next(queue, None)
+            if i is None:
+                return
+            one = slice(i, i + 1)
+            solved = fitting_lm.solve_batch(
+                points[one], counts[one], bases[one], x0[one], lower[one], upper[one], LM_MAX_ITER
+            )
+            x[i], cost[i], ok[i] = solved[0][0], solved[1][0], solved[2][0]
+
+    helpers = [_FIT_POOL.submit(work) for _ in range(min(FIT_THREADS, n) - 1)]
+    work()
+    for job in helpers:
+        job.result()
     return x, cost, ok
 
 
