@@ -136,7 +136,6 @@ class CollisionChecker:
         self._request = fcl.CollisionRequest()
         self._watertight = bool(mesh.is_watertight)
         self._grid = TriangleGrid(mesh) if grid is None else grid
-        self.fcl_calls = 0  # boxes the screen left to fcl, for benchmarks
         self._regions: tuple[np.ndarray, np.ndarray] | None = None  # _free_regions, on first use
 
     def collides(self, gripper: Gripper, poses: np.ndarray, *, margin: float = 0.0) -> np.ndarray:
@@ -222,7 +221,6 @@ class CollisionChecker:
     ) -> bool:
         """fcl's answer for one box (extents, mesh_from_box rotation and translation) against (t, 3, 3)
         triangles."""
-        self.fcl_calls += 1
         if len(triangles) == 0:
             return False
         bvh = fcl.BVHModel()
