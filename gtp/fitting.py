@@ -222,9 +222,16 @@ def _solve_lm(problems: list[tuple[np.ndarray, np.ndarray]]) -> list[_Solved]:
 # threads at once: the calling one and a pool of the others (each problem alone, as without threads:
 # the answers do not depend on which thread solves what).
 FIT_THREADS = min(4, os.cpu_count() or 1)
-_FIT_POOL = (
-    ThreadPoolExecutor(max_workers=FIT_THREADS - 1, thread_name_prefix="gtp-fit") if FIT_THREADS > 1 else None
-)
+_FIT_POOL: tuple[int, ThreadPoolExecutor] | None = None  # (the process it was made in, the pool)
+
+
+def _fit_pool() -> ThreadPoolExecutor:
+    """This process's pool of FIT_THREADS - 1 threads. A forked child (a queue worker) gets a pool of
+    its own: the parent's threads do not exist in it, and work sent to them would never run."""
+    global _FIT_POOL
+    if _FIT_POOL is None or _FIT_POOL[0] != os.getpid():
+        _FIT_POOL = (os.getpid(), ThreadPoolExecutor(FIT_THREADS - 1, thread_name_prefix="gtp-fit"))
+    return _FIT_POOL[1]
 
 
 def _solve_in_threads(
@@ -234,7 +241,7 @@ def _solve_in_threads(
     """fitting_lm.solve_batch of the problems, one at a time on FIT_THREADS threads (this one and the
     pool's), each taking the next problem when it is done with its last."""
     n = len(counts)
-    if _FIT_POOL is None or n < 2:
+    if FIT_THREADS < 2 or n < 2:
         return fitting_lm.solve_batch(points, counts, bases, x0, lower, upper, LM_MAX_ITER)
     x, cost, ok = np.empty((n, fitting_lm.N_PARAMS)), np.empty(n), np.empty(n, dtype=bool)
     queue = iter(range(n))
@@ -252,7 +259,8 @@ def _solve_in_threads(
             )
             x[i], cost[i], ok[i] = solved[0][0], solved[1][0], solved[2][0]
 
-    helpers = [_FIT_POOL.submit(work) for _ in range(min(FIT_THREADS, n) - 1)]
+    pool = _fit_pool()
+    helpers = [pool.submit(work) for _ in range(min(FIT_THREADS, n) - 1)]
     work()
     for job in helpers:
         job.result()

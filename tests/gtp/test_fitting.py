@@ -195,3 +195,26 @@ def test_a_batch_of_fits_equals_the_fits_one_by_one():
                 a, b = getattr(together.superquadric, name), getattr(alone.superquadric, name)
                 assert np.allclose(a, b, rtol=1e-9, atol=1e-12), name
     assert fit_superquadrics([]) == []
+
+
+def _batch_errors(seed: int) -> list[float]:
+    rng = np.random.default_rng(seed)
+    sets = [noisy_samples(random_superquadric(rng), rng, n=200) for _ in range(6)]
+    return [fit.error for fit in fit_superquadrics(sets)]
+
+
+def test_threaded_batches_give_the_same_fits_and_work_in_a_forked_child():
+    """A batch is solved on several threads, each problem alone: the same errors with threads as
+    without, and a process forked after its parent used the threads (a queue worker) fits too."""
+    import multiprocessing
+
+    from gtp import fitting
+
+    threaded = _batch_errors(7)
+    single, fitting.FIT_THREADS = fitting.FIT_THREADS, 1
+    try:
+        assert _batch_errors(7) == threaded  # bit for bit
+    finally:
+        fitting.FIT_THREADS = single
+    with multiprocessing.get_context("fork").Pool(1) as pool:
+        assert pool.apply_async(_batch_errors, (7,)).get(timeout=120) == threaded
