@@ -9,8 +9,8 @@ COPY service ./service
 COPY migrations ./migrations
 # Editable, as `make setup` does: the migrations and alembic.ini are read from /app.
 RUN pip install --no-cache-dir -c constraints.txt -e .
-# Compile the superquadric solver and the bit count once into numba's cache beside the modules.
-RUN python -c "from gtp import fitting_lm, similarity; fitting_lm.warm_up(); similarity.warm_up()"
+# Compile every numba piece (solver, bit count, box screen, rays, layout table) into the cache beside the modules.
+RUN python -c "from gtp import compiled; compiled.warm_up()"
 
 # A non-root user owns /data, where the default SQLite database lives; mount a volume there to keep it.
 RUN useradd --system --uid 10001 --home-dir /data --shell /usr/sbin/nologin gtp \

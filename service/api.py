@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from fastapi import FastAPI
 
-from gtp import box_screen, fitting_lm, rays, registration, similarity
+from gtp import compiled
 from service.admission import Admission, HeavyRequests
 from service.limits import KeyGate, UploadLimit
 from service.openapi import install_openapi
@@ -19,11 +19,7 @@ def create_app(settings: Settings | None = None, service: Service | None = None)
     if service is None:
         service = Service.from_settings(settings or Settings())
     # Compiled, or loaded from numba's disk cache, before the first request rather than in it.
-    fitting_lm.warm_up()
-    similarity.warm_up()
-    box_screen.warm_up()
-    rays.warm_up()
-    registration.warm_up()
+    compiled.warm_up()
     s = service.settings
     app = FastAPI(
         title="gtp: grasp transfer by parts",

@@ -1,0 +1,17 @@
+"""Every numba-compiled piece of gtp, compiled (or loaded from numba's disk cache) in one call.
+
+A process that answers requests calls warm_up() before the first one, so no request pays a compilation;
+the Docker image calls it at build time, so the cache beside the modules is filled where the image's
+user could not write it.
+"""
+
+from __future__ import annotations
+
+
+def warm_up() -> None:
+    """Compile or load the superquadric solver, the bit count, the box screen, the first-hit steps and
+    the layout screen's nearest-point table."""
+    from gtp import box_screen, fitting_lm, rays, registration, similarity
+
+    for module in (fitting_lm, similarity, box_screen, rays, registration):
+        module.warm_up()
