@@ -2,11 +2,13 @@
 
 Collision: trimesh's CollisionManager on freshly built box meshes (mesh-vs-mesh BVHs, not gtp's
 box-vs-BVH objects), plus a lattice of points inside each box tested with trimesh's `contains`, which
-catches a box buried wholly inside the material.
+catches a box buried wholly inside the material. And fcl alone, every box against one BVH of the whole
+mesh, unscreened: what the checker's answers must equal.
 """
 
 from __future__ import annotations
 
+import fcl
 import numpy as np
 import trimesh
 
@@ -46,3 +48,35 @@ def contacts_between_pads(
     z_lo, z_hi = gripper.finger_z
     pads = z_lo <= gripper.centre_depth <= z_hi and gripper.finger_width > 0
     return on_axis and inside and pads
+
+
+def fcl_whole_mesh(mesh: trimesh.Trimesh) -> fcl.CollisionObject:
+    """One fcl BVH of all the mesh's triangles."""
+    bvh = fcl.BVHModel()
+    bvh.beginModel(len(mesh.vertices), len(mesh.faces))
+    bvh.addSubModel(np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64))
+    bvh.endModel()
+    return fcl.CollisionObject(bvh, fcl.Transform())
+
+
+def fcl_box_hits(target: fcl.CollisionObject, extents: np.ndarray, transform: np.ndarray) -> bool:
+    """fcl's answer for a box of the given extents placed by a 4x4 transform against the target."""
+    box = fcl.CollisionObject(fcl.Box(*extents), fcl.Transform(transform[:3, :3], transform[:3, 3]))
+    return fcl.collide(box, target, fcl.CollisionRequest(), fcl.CollisionResult()) > 0
+
+
+def fcl_gripper_hits(mesh: trimesh.Trimesh, gripper: Gripper, poses: np.ndarray, margin: float) -> np.ndarray:
+    """(m,) bool: some box of the opened gripper, grown by margin on every side, meets a triangle;
+    every box asked of fcl."""
+    target = fcl_whole_mesh(mesh)
+    extents, gripper_from_box = gripper.collision_geometry()
+    return np.array(
+        [
+            any(
+                fcl_box_hits(target, e + 2 * margin, pose @ local)
+                for e, local in zip(extents, gripper_from_box, strict=True)
+            )
+            for pose in poses
+        ],
+        dtype=bool,
+    )

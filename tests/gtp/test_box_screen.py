@@ -12,19 +12,13 @@ from gtp import box_screen
 from gtp.grasps import plan_grasps
 from gtp.gripper import get_gripper
 from gtp.poses import CollisionChecker, TriangleGrid, poses_from_contacts, roll_angles
-
-
-def _whole_mesh(mesh: trimesh.Trimesh) -> fcl.CollisionObject:
-    bvh = fcl.BVHModel()
-    bvh.beginModel(len(mesh.vertices), len(mesh.faces))
-    bvh.addSubModel(np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64))
-    bvh.endModel()
-    return fcl.CollisionObject(bvh, fcl.Transform())
+from tests.gtp.robot_checks import fcl_box_hits, fcl_gripper_hits, fcl_whole_mesh
 
 
 def _fcl(target: fcl.CollisionObject, rotation: np.ndarray, centre: np.ndarray, half: np.ndarray) -> bool:
-    box = fcl.CollisionObject(fcl.Box(*(2 * half)), fcl.Transform(rotation, centre))
-    return fcl.collide(box, target, fcl.CollisionRequest(), fcl.CollisionResult()) > 0
+    transform = np.eye(4)
+    transform[:3, :3], transform[:3, 3] = rotation, centre
+    return fcl_box_hits(target, 2 * half, transform)
 
 
 def _boxes_near(mesh: trimesh.Trimesh, n: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -43,7 +37,7 @@ def _screen(grid: TriangleGrid, rotations, centres, halves) -> np.ndarray:
 
 
 def _check_against_fcl(mesh: trimesh.Trimesh, n: int, seed: int) -> np.ndarray:
-    grid, target = TriangleGrid(mesh), _whole_mesh(mesh)
+    grid, target = TriangleGrid(mesh), fcl_whole_mesh(mesh)
     rotations, centres, halves = _boxes_near(mesh, n, seed)
     state = _screen(grid, rotations, centres, halves)
     truth = np.array([_fcl(target, r, c, h) for r, c, h in zip(rotations, centres, halves, strict=True)])
@@ -54,7 +48,7 @@ def _check_against_fcl(mesh: trimesh.Trimesh, n: int, seed: int) -> np.ndarray:
         alone = trimesh.Trimesh(
             grid.screen_arrays[0][near].reshape(-1, 3), np.arange(3 * len(near)).reshape(-1, 3)
         )
-        assert _fcl(_whole_mesh(alone), rotations[at], centres[at], halves[at]) == truth[at]
+        assert _fcl(fcl_whole_mesh(alone), rotations[at], centres[at], halves[at]) == truth[at]
     return state
 
 
@@ -97,14 +91,10 @@ def test_the_checker_answers_as_fcl_alone_on_a_watertight_object(catalog):
     gripper = get_gripper("robotiq-2f85")
     contacts = plan_grasps(mesh, 60, rng=np.random.default_rng(8)).grasps.contacts  # antipodal pairs
     poses = poses_from_contacts(contacts, gripper.centre_depth, roll_angles(6)).reshape(-1, 4, 4)
-    checker, target = CollisionChecker(mesh), _whole_mesh(mesh)
-    extents, gripper_from_box = gripper.collision_geometry()
+    checker = CollisionChecker(mesh)
+    gripper_from_box = gripper.collision_geometry()[1]
     for margin in (0.0, 0.005):
-        expected = np.zeros(len(poses), dtype=bool)
-        for i, pose in enumerate(poses):
-            for e, local in zip(extents, gripper_from_box, strict=True):
-                world = pose @ local
-                expected[i] |= _fcl(target, world[:3, :3], world[:3, 3], e / 2 + margin)
+        expected = fcl_gripper_hits(mesh, gripper, poses, margin)
         centres = np.einsum("mij,bj->mbi", poses[:, :3, :], gripper_from_box[:, :, 3]).reshape(-1, 3)
         expected |= mesh.contains(centres).reshape(len(poses), -1).any(axis=1)
         got = checker.collides(gripper, poses, margin=margin)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import fcl
 import numpy as np
 import pytest
 import trimesh
@@ -11,7 +10,7 @@ from hypothesis import strategies as st
 
 from gtp.gripper import FRANKA, ROBOTIQ_2F85, Gripper, get_gripper
 from gtp.poses import CollisionChecker, choose_poses, poses_from_contacts, roll_angles
-from tests.gtp.robot_checks import contacts_between_pads, opened_gripper_hits
+from tests.gtp.robot_checks import contacts_between_pads, fcl_gripper_hits, opened_gripper_hits
 
 CUBE = 0.03
 ACROSS_X = np.array([[[-CUBE / 2, 0.0, 0.0], [CUBE / 2, 0.0, 0.0]]])
@@ -137,23 +136,6 @@ def test_wider_than_the_opening_is_refused():
     assert not choose_poses(CollisionChecker(mesh), FRANKA, contacts).collision_free[0]
 
 
-def _fcl_alone(mesh: trimesh.Trimesh, gripper, poses: np.ndarray, margin: float) -> np.ndarray:
-    """(m,) bool: some box of the opened gripper meets a triangle, every box asked of fcl."""
-    bvh = fcl.BVHModel()
-    bvh.beginModel(len(mesh.vertices), len(mesh.faces))
-    bvh.addSubModel(np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64))
-    bvh.endModel()
-    target = fcl.CollisionObject(bvh, fcl.Transform())
-    extents, gripper_from_box = gripper.collision_geometry()
-    out = np.zeros(len(poses), dtype=bool)
-    for i, pose in enumerate(poses):
-        for e, local in zip(extents, gripper_from_box, strict=True):
-            world = pose @ local
-            box = fcl.CollisionObject(fcl.Box(*(e + 2 * margin)), fcl.Transform(world[:3, :3], world[:3, 3]))
-            out[i] |= fcl.collide(box, target, fcl.CollisionRequest(), fcl.CollisionResult()) > 0
-    return out
-
-
 @pytest.mark.parametrize("margin", [0.0, 0.005])
 def test_screened_collision_checks_agree_with_fcl_on_every_box(margin):
     # Poses scattered around and through a bent tube (open, so fcl's triangle test is the whole answer):
@@ -167,7 +149,7 @@ def test_screened_collision_checks_agree_with_fcl_on_every_box(margin):
     poses = poses_from_contacts(contacts, gripper.centre_depth, roll_angles(4)).reshape(-1, 4, 4)
     checker = CollisionChecker(mesh)
     assert not mesh.is_watertight
-    expected = _fcl_alone(mesh, gripper, poses, margin)
+    expected = fcl_gripper_hits(mesh, gripper, poses, margin)
     assert 0.1 < expected.mean() < 0.9  # both answers occur
     np.testing.assert_array_equal(checker.collides(gripper, poses, margin=margin), expected)
 
