@@ -10,6 +10,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
+import gtp  # noqa: E402,F401  (before numpy, as every gtp entry point: it settles how numpy and OpenBLAS round)
 
 DEFAULT_MESHES = REPO.parent / "shared" / "meshes"
 

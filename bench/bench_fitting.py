@@ -14,6 +14,7 @@ from __future__ import annotations
 import statistics
 import time
 
+import _common  # noqa: F401  (first: it imports gtp before numpy)
 import numpy as np
 from _common import header, load_line, parser, table, verdict
 from scipy.spatial.transform import Rotation

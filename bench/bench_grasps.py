@@ -14,6 +14,7 @@ from __future__ import annotations
 import statistics
 import time
 
+import _common  # noqa: F401  (first: it imports gtp before numpy)
 import numpy as np
 from _common import header, load_line, load_mesh, meshes_present, parser, skip, table, verdict
 

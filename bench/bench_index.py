@@ -25,6 +25,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
+import _common  # noqa: F401  (first: it imports gtp before numpy)
 import numpy as np
 import sqlalchemy as sa
 from _common import header, parser, table

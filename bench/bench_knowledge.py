@@ -49,6 +49,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from types import SimpleNamespace
 
+import _common  # noqa: F401  (first: it imports gtp before numpy)
 import numpy as np
 from _common import header, load_line, meshes_present, parser, skip, table
 

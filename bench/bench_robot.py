@@ -16,6 +16,7 @@ from __future__ import annotations
 import statistics
 import time
 
+import _common  # noqa: F401  (first: it imports gtp before numpy)
 import numpy as np
 from _common import header, load_line, load_mesh, parser, skip, table, verdict
 from scipy.stats import pearsonr, spearmanr

@@ -16,6 +16,7 @@ import statistics
 import tempfile
 import time
 
+import _common  # noqa: F401  (first: it imports gtp before numpy)
 import numpy as np
 import trimesh
 from _common import header, load_mesh, meshes_present, parser, skip, table

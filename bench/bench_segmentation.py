@@ -18,6 +18,7 @@ import statistics
 import time
 from pathlib import Path
 
+import _common  # noqa: F401  (first: it imports gtp before numpy)
 import numpy as np
 from _common import header, load_line, load_mesh, meshes_present, parser, skip, table, verdict
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import time
 
+import _common  # noqa: F401  (first: it imports gtp before numpy)
 import numpy as np
 from _common import header, load_line, parser, table
 from scipy.stats import mannwhitneyu, pointbiserialr

@@ -20,6 +20,7 @@ import hashlib
 import sys
 import tempfile
 
+import _common  # noqa: F401  (first: it imports gtp before numpy)
 import numpy as np
 from _common import parser, skip
 

@@ -1,6 +1,7 @@
 """Same input and seed, same parts and grasps (STYLE.md habit 5)."""
 
 import numpy as np
+import pytest
 
 from gtp.grasps import plan_grasps, plan_part_grasps
 from gtp.segmentation import segment_mesh
@@ -52,22 +53,49 @@ def test_a_different_seed_gives_different_grasps(catalog):
     assert not np.allclose(a.contacts, b.contacts, **CLOSE)
 
 
+def _first_import(code: str, **env: str) -> list[str]:
+    """What a fresh interpreter that imports gtp before numpy prints, with only these variables set."""
+    import subprocess
+    import sys
+
+    env = {"PATH": "/usr/bin:/bin", **env}
+    out = subprocess.run([sys.executable, "-W", "error", "-c", code], env=env, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    return out.stdout.split("\n")
+
+
 def test_importing_gtp_first_keeps_numpy_off_its_avx512_loops():
     """numpy's AVX-512 float64 loops (power, arctan2, exp, log, ...) round otherwise than the loops of
     every other x86-64 machine; gtp, imported before numpy, turns them off so a mesh and seed give the
     same parts on any machine. A user's own NPY_DISABLE_CPU_FEATURES entries are kept."""
-    import subprocess
-    import sys
-
     code = (
         "import os, gtp, numpy\n"
         "from numpy.lib.introspect import opt_func_info\n"
         "print(os.environ['NPY_DISABLE_CPU_FEATURES'])\n"
         "print(opt_func_info(func_name='^power$', signature='float64')['power']['ddd']['current'])\n"
     )
-    env = {"PATH": "/usr/bin:/bin", "NPY_DISABLE_CPU_FEATURES": "X86_V3"}
-    out = subprocess.run([sys.executable, "-W", "error", "-c", code], env=env, capture_output=True, text=True)
-    assert out.returncode == 0, out.stderr
-    disabled, power_loop = out.stdout.split("\n")[:2]
+    disabled, power_loop = _first_import(code, NPY_DISABLE_CPU_FEATURES="X86_V3")[:2]
     assert disabled.split() == ["X86_V3", "X86_V4", "AVX512_ICL", "AVX512_SPR"]
     assert "X86_V4" not in power_loop
+
+
+def _has_avx2_fma() -> bool:
+    import platform
+
+    from gtp import _cpu_flags
+
+    return platform.machine().lower() in ("x86_64", "amd64") and {"avx2", "fma"} <= _cpu_flags()
+
+
+@pytest.mark.skipif(not _has_avx2_fma(), reason="OpenBLAS is pinned only on x86-64 CPUs with AVX2 and FMA")
+def test_importing_gtp_first_runs_openblas_haswell_kernels():
+    """OpenBLAS's AVX-512 kernels (SkylakeX and later) sum matrix products in another order than the
+    Haswell kernels every AVX2 machine runs; gtp pins numpy's and scipy's OpenBLAS to Haswell, and
+    leaves a user's own choice alone."""
+    code = (
+        "import gtp, numpy, scipy.linalg, threadpoolctl\n"
+        "pools = threadpoolctl.threadpool_info()\n"
+        "print(sorted({i['architecture'] for i in pools if i['internal_api'] == 'openblas'}))\n"
+    )
+    assert _first_import(code)[0] == "['Haswell']"
+    assert _first_import(code, OPENBLAS_CORETYPE="Sandybridge")[0] == "['Sandybridge']"
