@@ -20,6 +20,7 @@ from trimesh import util
 from trimesh.ray.ray_pyembree import RayMeshIntersector
 
 from gtp import tol
+from gtp.coincident import CoincidentFaces
 
 _TOL_ZERO = util.TOL_ZERO
 
@@ -41,6 +42,9 @@ class RayCaster:
         # cache checks (a mesh hash per call), which cost more than the rays themselves on small batches.
         self._scene = self._intersector._scene
         self._plane_origins = np.array(mesh.triangles[:, 0, :], dtype=np.float64)
+        # Faces one plane holds twice, facing both ways: a hit on them is settled in float64, not by
+        # Embree's float32 traversal, which differs between CPUs there.
+        self.coincident = CoincidentFaces(mesh.triangles, self.face_normals, self.scale)
 
     def first_hits(
         self, origins: np.ndarray, directions: np.ndarray
@@ -62,6 +66,8 @@ class RayCaster:
             np.asarray(query, dtype=np.int64), self._plane_origins, self.face_normals,
             np.ascontiguousarray(origins), directions, hit, locations, faces,
         )  # fmt: skip
+        if self.coincident:
+            self.coincident.choose(origins, directions, locations, faces)
         return hit, locations, faces
 
     def first_hits_of(

@@ -14,6 +14,11 @@ FIT_RETRY_ERROR = 0.02
 
 # Rays start this far (relative to the mesh's bounding diagonal) off the surface to avoid self-hits.
 RAY_OFFSET = 1e-6
+# Two faces whose planes agree this closely (relative to the mesh's bounding diagonal, and in their unit
+# normals up to sign) and whose boxes overlap are coincident: a wall of zero thickness or two bodies
+# face to face. A ray meeting one meets the other at the same distance, and which of them Embree reports
+# depends on the CPU (its AVX-512 and AVX2 code differ there), so gtp chooses between them itself.
+COINCIDENT = 1e-6
 # A contact within this distance (relative to the mesh's bounding diagonal) counts as on the surface.
 ON_SURFACE = 1e-5
 # Two hits closer than this (relative) along a ray are one surface crossing.

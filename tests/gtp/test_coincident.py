@@ -1,0 +1,100 @@
+"""A first hit on faces that one plane holds twice (facing both ways) is the face facing the ray,
+whichever of them Embree's float32 traversal met first: the same answer on any CPU."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from gtp.coincident import CoincidentFaces
+from gtp.meshfile import load_mesh
+from gtp.rays import RayCaster
+
+MESHES = Path(__file__).resolve().parents[3] / "shared" / "meshes"
+
+
+def _two_boxes_face_to_face() -> trimesh.Trimesh:
+    """Unit cubes at x in [0, 1] and [1, 2], not merged: the wall x = 1 is held by both, facing both ways."""
+    left = trimesh.creation.box(extents=(1, 1, 1))
+    left.apply_translation((0.5, 0.5, 0.5))
+    right = left.copy()
+    right.apply_translation((1.0, 0.0, 0.0))
+    return trimesh.Trimesh(
+        np.vstack([left.vertices, right.vertices]), np.vstack([left.faces, right.faces + 8]), process=False
+    )
+
+
+def _rays_through_the_wall(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Rays from inside the left cube toward +x, a little askew, all meeting the wall x = 1 first."""
+    rng = np.random.default_rng(seed)
+    origins = np.column_stack([rng.uniform(0.2, 0.8, n), rng.uniform(0.3, 0.7, n), rng.uniform(0.3, 0.7, n)])
+    directions = np.column_stack([np.ones(n), rng.uniform(-0.2, 0.2, n), rng.uniform(-0.2, 0.2, n)])
+    return origins, directions / np.linalg.norm(directions, axis=1, keepdims=True)
+
+
+def test_the_pairs_are_the_two_faces_of_the_shared_wall_and_nothing_on_a_plain_box():
+    mesh = _two_boxes_face_to_face()
+    pairs = CoincidentFaces(mesh.triangles, mesh.face_normals, float(np.linalg.norm(mesh.extents)))
+    wall = {f for f in range(len(mesh.faces)) if np.allclose(mesh.triangles[f][:, 0], 1.0)}
+    assert len(wall) == 4
+    assert {int(f) for f in np.nonzero(pairs.has_any)[0]} == wall
+    for f in wall:
+        partners = set(pairs.members[pairs.offsets[f] : pairs.offsets[f + 1]].tolist())
+        assert partners == {g for g in wall if mesh.face_normals[g] @ mesh.face_normals[f] < 0}
+    box = trimesh.creation.box(extents=(1, 2, 3))
+    assert not CoincidentFaces(box.triangles, box.face_normals, float(np.linalg.norm(box.extents)))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_ray_meeting_the_shared_wall_gets_the_face_that_faces_it(seed):
+    """However the faces are ordered (the order Embree builds and walks its tree in), every ray gets the
+    right cube's face, whose normal points back at the ray, at the wall."""
+    mesh = _two_boxes_face_to_face()
+    order = np.random.default_rng(seed).permutation(len(mesh.faces))
+    shuffled = trimesh.Trimesh(mesh.vertices, mesh.faces[order], process=False)
+    origins, directions = _rays_through_the_wall(3000, seed)
+    hit, locations, faces = RayCaster(shuffled).first_hits(origins, directions)
+    assert hit.all()
+    np.testing.assert_allclose(locations[:, 0], 1.0, atol=1e-12)
+    np.testing.assert_array_equal(shuffled.face_normals[faces], np.tile([-1.0, 0.0, 0.0], (len(faces), 1)))
+
+
+def test_a_wall_of_zero_thickness_answers_each_side_with_its_own_face():
+    """One square given twice, once per winding: a ray from either side gets the face facing it."""
+    square = np.array([[0.0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]])
+    up = np.array([[0, 1, 2], [0, 2, 3]])
+    mesh = trimesh.Trimesh(square, np.vstack([up, up[:, ::-1]]), process=False)
+    rng = np.random.default_rng(4)
+    n = 1000
+    below = np.column_stack([rng.uniform(0.1, 0.9, (n, 2)), -np.ones(n)])
+    above = below * [1, 1, -1]
+    caster = RayCaster(mesh)
+    for origins, towards in ((below, 1.0), (above, -1.0)):
+        directions = np.tile([0.0, 0.0, towards], (n, 1))
+        hit, locations, faces = caster.first_hits(origins, directions)
+        assert hit.all()
+        assert (mesh.face_normals[faces][:, 2] == -towards).all()
+
+
+@pytest.mark.skipif(not MESHES.is_dir(), reason=f"{MESHES} is not here; the shared mesh folder is absent")
+def test_the_door_handle_gives_the_same_hits_however_its_faces_are_ordered():
+    """gz_door_handle holds walls twice (bodies unioned face to face): the hits of rays across the
+    object are the same points on the same faces whatever order Embree got the faces in."""
+    mesh = load_mesh((MESHES / "gz_door_handle.ply").read_bytes(), "ply", max_faces=10**6).mesh
+    rng = np.random.default_rng(0)
+    points, from_faces = trimesh.sample.sample_surface(mesh, 4000, seed=1)
+    # Into the object from its surface, as a grasp planner looks for the opposite contact.
+    directions = -mesh.face_normals[from_faces] + rng.normal(scale=0.3, size=(len(points), 3))
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    origins = points + 1e-6 * directions
+    reference = RayCaster(mesh).first_hits(origins, directions)
+    for seed in (1, 2, 3):
+        order = np.random.default_rng(seed).permutation(len(mesh.faces))
+        shuffled = trimesh.Trimesh(mesh.vertices, mesh.faces[order], process=False)
+        hit, locations, faces = RayCaster(shuffled).first_hits(origins, directions)
+        np.testing.assert_array_equal(hit, reference[0])
+        np.testing.assert_array_equal(order[faces[hit]], reference[2][hit])
+        np.testing.assert_allclose(locations[hit], reference[1][hit], rtol=0, atol=1e-12)
