@@ -10,19 +10,16 @@ normal, so a grasp's quality, and then which grasps are kept, moved from machine
 `CoincidentFaces` finds those pairs once per mesh, and `choose` settles a hit on one of them in float64
 by one rule: of the faces of the pair (or group) that the ray meets at the reported distance, the one
 facing the ray, then the lowest index. Only elementwise numpy operations are used (no BLAS, no sums
-whose order a library chooses), so the choice is the same on any machine. Pure: numpy only.
+whose order a library chooses), so the choice is the same on any machine. Pure: numpy and numba.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
+from numba import njit
 
 from gtp import tol
 
-# Groups of faces at one plane level up to this size are paired all at once; larger ones in blocks.
-_SMALL_GROUP = 64
 # Barycentric slack of "the ray meets this face": a point on an edge meets both faces of the edge.
 _INSIDE = 1e-9
 
@@ -111,76 +108,76 @@ class CoincidentFaces:
 
 def _pairs(triangles: np.ndarray, normals: np.ndarray, slack: float) -> np.ndarray:
     """(p, 2) int face pairs (i < j), opposite facing, whose planes agree (unit normals up to sign within
-    tol.COINCIDENT, offsets within slack) and whose boxes overlap within slack.
-
-    Candidates are faces in one bin of plane offset, on two grids of bins of width slack half a bin
-    apart, so every pair whose offsets differ by less than slack / 2 is found."""
-    n = len(triangles)
-    if n < 2:
+    tol.COINCIDENT, offsets within slack) and whose boxes overlap within slack."""
+    if len(triangles) < 2:
         return np.zeros((0, 2), dtype=np.int64)
     # A plane up to facing: the normal signed so that its largest component is positive, and its offset.
-    sign = np.where(np.take_along_axis(normals, np.abs(normals).argmax(axis=1)[:, None], 1)[:, 0] < 0, -1, 1)
-    canonical = normals * sign[:, None]
+    largest = np.abs(normals).argmax(axis=1)
+    sign = np.where(normals[np.arange(len(normals)), largest] < 0, -1.0, 1.0)
+    canonical = np.ascontiguousarray(normals * sign[:, None])
     offset = _dot(triangles[:, 0], canonical)
     usable = np.abs(normals).max(axis=1) > 0.0  # a degenerate face has no plane
-    plane = _Planes(triangles, canonical, offset, sign, usable, slack)
-    # Bins are monotone in the offset, so one sort orders the faces for both grids.
-    order = np.argsort(offset, kind="stable")
-    found = [plane.pairs(order, np.floor(offset[order] / slack + shift)) for shift in (0.0, 0.5)]
-    return np.unique(np.sort(np.concatenate(found), axis=1), axis=0)
+    up = np.nonzero(usable & (sign > 0))[0]
+    down = np.nonzero(usable & (sign < 0))[0]
+    if len(up) == 0 or len(down) == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    up, down = up[np.argsort(offset[up], kind="stable")], down[np.argsort(offset[down], kind="stable")]
+    found = _sweep(up, down, offset, canonical, np.ascontiguousarray(triangles), slack, tol.COINCIDENT)
+    return np.sort(found, axis=1)
 
 
-@dataclass(frozen=True)
-class _Planes:
-    """Each face's plane (canonical unit normal, offset), facing (+1, -1) and box, for pairing."""
+@njit(cache=True, nogil=True)
+def _sweep(
+    up: np.ndarray,
+    down: np.ndarray,
+    offset: np.ndarray,
+    canonical: np.ndarray,
+    triangles: np.ndarray,
+    slack: float,
+    turn: float,
+) -> np.ndarray:
+    """(k, 2) int (u, d) of the faces up and down (each sorted by offset) whose offsets differ by at most
+    slack, whose canonical normals differ by at most turn in every component, and whose boxes meet
+    within slack. Comparisons only: no rounding to differ between machines."""
+    out = np.empty((16, 2), dtype=np.int64)
+    k = 0
+    start = 0
+    for a in up:
+        while start < len(down) and offset[down[start]] < offset[a] - slack:
+            start += 1
+        j = start
+        while j < len(down) and offset[down[j]] <= offset[a] + slack:
+            b = down[j]
+            j += 1
+            if not _same_plane_boxes_meet(a, b, canonical, triangles, slack, turn):
+                continue
+            if k == len(out):
+                grown = np.empty((2 * len(out), 2), dtype=np.int64)
+                grown[:k] = out
+                out = grown
+            out[k, 0], out[k, 1] = a, b
+            k += 1
+    return out[:k].copy()
 
-    triangles: np.ndarray
-    canonical: np.ndarray
-    offset: np.ndarray
-    sign: np.ndarray
-    usable: np.ndarray
-    slack: float
 
-    def pairs(self, by_level: np.ndarray, sorted_level: np.ndarray) -> np.ndarray:
-        """(k, 2) the pairs among faces of one level (bin of offset); by_level orders the faces by level,
-        sorted_level is their level in that order."""
-        n = len(by_level)
-        starts = np.nonzero(np.r_[True, sorted_level[1:] != sorted_level[:-1]])[0]
-        ends = np.r_[starts[1:], n]
-        facing = self.sign[by_level]
-        # Only levels holding both facings can hold a pair.
-        mixed = np.minimum.reduceat(facing, starts) != np.maximum.reduceat(facing, starts)
-        small = mixed & (ends - starts <= _SMALL_GROUP)
-        found = [self._small_groups(by_level, starts[small], ends[small])]
-        for start, end in zip(starts[mixed & ~small], ends[mixed & ~small], strict=True):
-            members = by_level[start:end]
-            up, down = members[self.sign[members] > 0], members[self.sign[members] < 0]
-            for first in range(0, len(up), 512):
-                a = up[first : first + 512]
-                found.append(self._overlapping(np.repeat(a, len(down)), np.tile(down, len(a))))
-        return np.concatenate(found)
+@njit(cache=True, nogil=True)
+def _same_plane_boxes_meet(
+    a: int, b: int, canonical: np.ndarray, triangles: np.ndarray, slack: float, turn: float
+) -> bool:
+    for c in range(3):
+        if abs(canonical[a, c] - canonical[b, c]) > turn:
+            return False
+    for c in range(3):
+        low_a = min(triangles[a, 0, c], triangles[a, 1, c], triangles[a, 2, c])
+        high_a = max(triangles[a, 0, c], triangles[a, 1, c], triangles[a, 2, c])
+        low_b = min(triangles[b, 0, c], triangles[b, 1, c], triangles[b, 2, c])
+        high_b = max(triangles[b, 0, c], triangles[b, 1, c], triangles[b, 2, c])
+        if low_a - slack > high_b + slack or low_b - slack > high_a + slack:
+            return False
+    return True
 
-    def _small_groups(self, order: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
-        """The pairs within each of many small groups order[start:end], all at once."""
-        sizes = ends - starts
-        # Every (p, q) of positions of one group: each position p repeated by its group's size, against
-        # every position q of its group.
-        positions = np.repeat(starts - (np.cumsum(sizes) - sizes), sizes) + np.arange(sizes.sum())
-        size_of = np.repeat(sizes, sizes)
-        p = np.repeat(positions, size_of)
-        block = np.repeat(np.cumsum(size_of) - size_of, size_of)
-        q = np.repeat(np.repeat(starts, sizes), size_of) + np.arange(len(p)) - block
-        first, second = order[p], order[q]
-        return self._overlapping(first[self.sign[first] > 0], second[self.sign[first] > 0])
 
-    def _overlapping(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """(k, 2) int the pairs (a, b), a facing up and b down, both usable, in one plane, boxes meeting."""
-        keep = (self.sign[b] < 0) & self.usable[a] & self.usable[b]
-        a, b = a[keep], b[keep]
-        ta, tb = self.triangles[a], self.triangles[b]
-        s = self.slack
-        apart = (ta.min(axis=1) - s > tb.max(axis=1) + s) | (tb.min(axis=1) - s > ta.max(axis=1) + s)
-        same = (np.abs(self.canonical[a] - self.canonical[b]) <= tol.COINCIDENT).all(axis=1)
-        same &= np.abs(self.offset[a] - self.offset[b]) <= s
-        keep = ~apart.any(axis=1) & same
-        return np.column_stack([a[keep], b[keep]]).astype(np.int64)
+def warm_up() -> None:
+    """Compile (or load from numba's disk cache) the pair sweep now rather than in the first caster."""
+    square = np.array([[[0.0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0.0, 0, 0], [0, 1, 0], [1, 0, 0]]])
+    _pairs(square, np.array([[0.0, 0, 1], [0, 0, -1]]), 1e-6)

@@ -9,9 +9,9 @@ from __future__ import annotations
 
 
 def warm_up() -> None:
-    """Compile or load the superquadric solver, the bit count, the box screen, the first-hit steps and
-    the layout screen's nearest-point table."""
-    from gtp import box_screen, fitting_lm, rays, registration, similarity
+    """Compile or load the superquadric solver, the bit count, the box screen, the first-hit steps, the
+    coincident-face sweep and the layout screen's nearest-point table."""
+    from gtp import box_screen, coincident, fitting_lm, rays, registration, similarity
 
-    for module in (fitting_lm, similarity, box_screen, rays, registration):
+    for module in (fitting_lm, similarity, box_screen, rays, coincident, registration):
         module.warm_up()

@@ -98,3 +98,33 @@ def test_the_door_handle_gives_the_same_hits_however_its_faces_are_ordered():
         np.testing.assert_array_equal(hit, reference[0])
         np.testing.assert_array_equal(order[faces[hit]], reference[2][hit])
         np.testing.assert_allclose(locations[hit], reference[1][hit], rtol=0, atol=1e-12)
+
+
+@pytest.mark.skipif(not MESHES.is_dir(), reason=f"{MESHES} is not here; the shared mesh folder is absent")
+def test_the_pairs_on_the_door_handle_are_every_pair_the_rule_names():
+    """Against every pair of faces: opposite facing, canonical normals within tol.COINCIDENT, offsets
+    within the slack, boxes meeting within it."""
+    from gtp import tol
+
+    mesh = load_mesh((MESHES / "gz_door_handle.ply").read_bytes(), "ply", max_faces=10**6).mesh
+    scale = float(np.linalg.norm(mesh.extents))
+    found = CoincidentFaces(mesh.triangles, mesh.face_normals, scale)
+    slack = tol.COINCIDENT * scale
+    normals, tri = mesh.face_normals, mesh.triangles
+    sign = np.where(normals[np.arange(len(normals)), np.abs(normals).argmax(axis=1)] < 0, -1.0, 1.0)
+    canonical = normals * sign[:, None]
+    offset = (tri[:, 0] * canonical).sum(axis=1)
+    low, high = tri.min(axis=1) - slack, tri.max(axis=1) + slack
+    i, j = np.triu_indices(len(tri), 1)
+    rule = (sign[i] != sign[j]) & (np.abs(offset[i] - offset[j]) <= slack)
+    rule &= (np.abs(canonical[i] - canonical[j]) <= tol.COINCIDENT).all(axis=1)
+    rule &= ~((low[i] > high[j]) | (low[j] > high[i])).any(axis=1)
+    expected = {(int(a), int(b)) for a, b in zip(i[rule], j[rule], strict=True)}
+    got = {
+        (f, int(g))
+        for f in range(len(tri))
+        for g in found.members[found.offsets[f] : found.offsets[f + 1]]
+        if f < g
+    }
+    assert len(expected) > 100
+    assert got == expected
