@@ -20,7 +20,7 @@ from trimesh import util
 from trimesh.ray.ray_pyembree import RayMeshIntersector
 
 from gtp import tol
-from gtp.coincident import CoincidentFaces
+from gtp.ties import HitTies
 
 _TOL_ZERO = util.TOL_ZERO
 
@@ -42,9 +42,9 @@ class RayCaster:
         # cache checks (a mesh hash per call), which cost more than the rays themselves on small batches.
         self._scene = self._intersector._scene
         self._plane_origins = np.array(mesh.triangles[:, 0, :], dtype=np.float64)
-        # Faces one plane holds twice, facing both ways: a hit on them is settled in float64, not by
+        # Hits on an edge or on a wall the mesh holds twice are settled in float64 (gtp.ties), not by
         # Embree's float32 traversal, which differs between CPUs there.
-        self.coincident = CoincidentFaces(mesh.triangles, self.face_normals, self.scale)
+        self.ties = HitTies(mesh.triangles, mesh.faces, self.face_normals, self.scale)
 
     def first_hits(
         self, origins: np.ndarray, directions: np.ndarray
@@ -66,8 +66,7 @@ class RayCaster:
             np.asarray(query, dtype=np.int64), self._plane_origins, self.face_normals,
             np.ascontiguousarray(origins), directions, hit, locations, faces,
         )  # fmt: skip
-        if self.coincident:
-            self.coincident.choose(origins, directions, locations, faces)
+        self.ties.settle(origins, directions, locations, faces)
         return hit, locations, faces
 
     def first_hits_of(
@@ -98,7 +97,7 @@ class RayCaster:
 # trimesh's unitize and planes_lines, compiled, operation for operation in the same order, so the same
 # bits (tests/gtp/test_rays.py compares them): each row's dot product of three terms summed left to right,
 # as numpy's dot with a vector of ones sums them; no fused multiply-adds (numba contracts none).
-_PARALLEL = 1e-5  # planes_lines: a line this close to parallel to its plane does not meet it
+_PARALLEL = tol.PLANE_PARALLEL
 
 
 @njit(cache=True, nogil=True)

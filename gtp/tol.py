@@ -19,6 +19,9 @@ RAY_OFFSET = 1e-6
 # face to face. A ray meeting one meets the other at the same distance, and which of them Embree reports
 # depends on the CPU (its AVX-512 and AVX2 code differ there), so gtp chooses between them itself.
 COINCIDENT = 1e-6
+# A ray whose unit direction meets a face's unit normal at a dot product this small or smaller is parallel
+# to the face and does not meet its plane (trimesh's planes_lines uses the same bound).
+PLANE_PARALLEL = 1e-5
 # A contact within this distance (relative to the mesh's bounding diagonal) counts as on the surface.
 ON_SURFACE = 1e-5
 # Two hits closer than this (relative) along a ray are one surface crossing.

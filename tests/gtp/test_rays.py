@@ -39,7 +39,7 @@ def test_the_sample_of_a_real_mesh_is_sample_surfaces(real_mesh, name: str) -> N
 
 def _first_hits_by_trimesh(caster: RayCaster, origins: np.ndarray, directions: np.ndarray):
     """first_hits as trimesh's own unitize and planes_lines compute it (what the compiled path replaces),
-    then the same choice between coincident faces (tested in test_coincident.py)."""
+    then the same settling of ties (tested in test_ties.py)."""
     m = len(origins)
     hit, locations, faces = np.zeros(m, dtype=bool), np.full((m, 3), np.nan), np.full(m, -1, dtype=np.int64)
     directions = util.unitize(directions)
@@ -50,8 +50,7 @@ def _first_hits_by_trimesh(caster: RayCaster, origins: np.ndarray, directions: n
         caster._plane_origins[tris], caster.face_normals[tris], origins[rays], directions[rays]
     )
     hit[rays[ok]], locations[rays[ok]], faces[rays[ok]] = True, where, tris[ok]
-    if caster.coincident:
-        caster.coincident.choose(origins, directions, locations, faces)
+    caster.ties.settle(origins, directions, locations, faces)
     return hit, locations, faces
 
 

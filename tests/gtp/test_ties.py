@@ -9,11 +9,15 @@ import numpy as np
 import pytest
 import trimesh
 
-from gtp.coincident import CoincidentFaces
 from gtp.meshfile import load_mesh
 from gtp.rays import RayCaster
+from gtp.ties import HitTies
 
 MESHES = Path(__file__).resolve().parents[3] / "shared" / "meshes"
+
+
+def _ties(mesh: trimesh.Trimesh) -> HitTies:
+    return HitTies(mesh.triangles, mesh.faces, mesh.face_normals, float(np.linalg.norm(mesh.extents)))
 
 
 def _two_boxes_face_to_face() -> trimesh.Trimesh:
@@ -37,15 +41,14 @@ def _rays_through_the_wall(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
 
 def test_the_pairs_are_the_two_faces_of_the_shared_wall_and_nothing_on_a_plain_box():
     mesh = _two_boxes_face_to_face()
-    pairs = CoincidentFaces(mesh.triangles, mesh.face_normals, float(np.linalg.norm(mesh.extents)))
+    pairs = _ties(mesh)
     wall = {f for f in range(len(mesh.faces)) if np.allclose(mesh.triangles[f][:, 0], 1.0)}
     assert len(wall) == 4
-    assert {int(f) for f in np.nonzero(pairs.has_any)[0]} == wall
+    assert pairs.n_partnered == 4
     for f in wall:
-        partners = set(pairs.members[pairs.offsets[f] : pairs.offsets[f + 1]].tolist())
+        partners = set(pairs.partners_of(f).tolist())
         assert partners == {g for g in wall if mesh.face_normals[g] @ mesh.face_normals[f] < 0}
-    box = trimesh.creation.box(extents=(1, 2, 3))
-    assert not CoincidentFaces(box.triangles, box.face_normals, float(np.linalg.norm(box.extents)))
+    assert _ties(trimesh.creation.box(extents=(1, 2, 3))).n_partnered == 0
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
@@ -108,7 +111,7 @@ def test_the_pairs_on_the_door_handle_are_every_pair_the_rule_names():
 
     mesh = load_mesh((MESHES / "gz_door_handle.ply").read_bytes(), "ply", max_faces=10**6).mesh
     scale = float(np.linalg.norm(mesh.extents))
-    found = CoincidentFaces(mesh.triangles, mesh.face_normals, scale)
+    found = _ties(mesh)
     slack = tol.COINCIDENT * scale
     normals, tri = mesh.face_normals, mesh.triangles
     sign = np.where(normals[np.arange(len(normals)), np.abs(normals).argmax(axis=1)] < 0, -1.0, 1.0)
@@ -120,11 +123,66 @@ def test_the_pairs_on_the_door_handle_are_every_pair_the_rule_names():
     rule &= (np.abs(canonical[i] - canonical[j]) <= tol.COINCIDENT).all(axis=1)
     rule &= ~((low[i] > high[j]) | (low[j] > high[i])).any(axis=1)
     expected = {(int(a), int(b)) for a, b in zip(i[rule], j[rule], strict=True)}
-    got = {
-        (f, int(g))
-        for f in range(len(tri))
-        for g in found.members[found.offsets[f] : found.offsets[f + 1]]
-        if f < g
-    }
+    got = {(f, int(g)) for f in range(len(tri)) for g in found.partners_of(f) if f < g}
     assert len(expected) > 100
     assert got == expected
+
+
+def _settled(ties: HitTies, origins, directions, named_faces):
+    """Where settle puts hits that Embree is supposed to have reported on named_faces (the location on
+    each named face's plane, as the first-hit step computes it)."""
+    from gtp.ties import _plane_distance
+
+    faces = np.asarray(named_faces, dtype=np.int64).copy()
+    locations = np.empty((len(faces), 3))
+    for i, f in enumerate(faces):
+        t = _plane_distance(origins[i], directions[i], f, ties.triangles, ties.normals)
+        locations[i] = directions[i] * t + origins[i]
+    ties.settle(origins, directions, locations, faces)
+    return locations, faces
+
+
+def test_a_hit_on_an_edge_is_the_same_face_and_point_whichever_face_was_named():
+    """A square of two triangles: a ray meeting their shared diagonal meets both. Named either, the hit
+    settles on the same face at the same point, bit for bit."""
+    square = np.array([[0.0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]])
+    mesh = trimesh.Trimesh(square, [[0, 1, 2], [0, 2, 3]], process=False)
+    ties = _ties(mesh)
+    rng = np.random.default_rng(5)
+    s = rng.uniform(0.05, 0.95, 500)
+    targets = np.column_stack([s, s, np.zeros_like(s)])
+    origins = targets + np.column_stack([rng.uniform(-0.3, 0.3, (500, 2)), np.ones(500)])
+    directions = (targets - origins) / np.linalg.norm(targets - origins, axis=1, keepdims=True)
+    named_first = _settled(ties, origins, directions, np.zeros(500))
+    named_second = _settled(ties, origins, directions, np.ones(500))
+    np.testing.assert_array_equal(named_first[1], named_second[1])
+    np.testing.assert_array_equal(named_first[0], named_second[0])
+    assert (named_first[1] == 0).all()  # both face the ray: the lower index
+    # Clear of the diagonal (0.01 away, far beyond the slack), a ray keeps the face it meets; named the
+    # other face, it moves to the one it meets.
+    for offset, face in (([0.01, -0.01, 0.0], 0), ([-0.01, 0.01, 0.0], 1)):
+        aim = targets + offset
+        towards = (aim - origins) / np.linalg.norm(aim - origins, axis=1, keepdims=True)
+        assert (_settled(ties, origins, towards, np.full(500, face))[1] == face).all()
+        assert (_settled(ties, origins, towards, np.full(500, 1 - face))[1] == face).all()
+
+
+def test_hits_on_the_edges_of_a_catalog_object_do_not_depend_on_the_face_named(catalog):
+    """Rays aimed at points on random edges of the screwdriver (and at its vertices) from outside: the
+    settled hit is the same whichever face around the point is named."""
+    mesh = catalog["screwdriver"].mesh
+    ties = _ties(mesh)
+    rng = np.random.default_rng(6)
+    chosen = rng.choice(len(mesh.face_adjacency_edges), 300, replace=False)
+    edges, named = mesh.face_adjacency_edges[chosen], mesh.face_adjacency[chosen]  # an edge, its two faces
+    along = rng.uniform(0.0, 1.0, (len(edges), 1))
+    along[:30] = 0.0  # at a vertex
+    points = mesh.vertices[edges[:, 0]] * (1 - along) + mesh.vertices[edges[:, 1]] * along
+    outward = mesh.face_normals[named].sum(axis=1)
+    outward /= np.linalg.norm(outward, axis=1, keepdims=True)
+    origins = points + 0.05 * outward
+    directions = -outward
+    first, second = (_settled(ties, origins, directions, named[:, k]) for k in (0, 1))
+    np.testing.assert_array_equal(first[1], second[1])
+    np.testing.assert_array_equal(first[0], second[0])
+    np.testing.assert_allclose(first[0], points, atol=1e-9)
