@@ -179,7 +179,7 @@ def _settle(
                 t = _plane_distance(origins[i], directions[i], g, triangles, normals)
                 if not abs(t - reach) <= slack:
                     continue
-                if _distance_to_triangle(origins[i], directions[i], t, g, triangles) > slack:
+                if not _near_face(origins[i], directions[i], t, g, triangles, dual, heights, slack):
                     continue
                 toward = directions[i, 0] * normals[g, 0] + directions[i, 1] * normals[g, 1]
                 away = toward + directions[i, 2] * normals[g, 2] >= 0.0
@@ -193,20 +193,6 @@ def _settle(
         faces[i] = best
         moved += 1
     return moved
-
-
-@njit(cache=True, nogil=True)
-def _clear_of_edges(
-    point: np.ndarray, f: int, triangles: np.ndarray, dual: np.ndarray, heights: np.ndarray, slack: float
-) -> bool:
-    """True when the point lies inside face f farther than slack from each of its edges' lines."""
-    x = point[0] - triangles[f, 0, 0]
-    y = point[1] - triangles[f, 0, 1]
-    z = point[2] - triangles[f, 0, 2]
-    u = x * dual[f, 0, 0] + y * dual[f, 0, 1] + z * dual[f, 0, 2]
-    v = x * dual[f, 1, 0] + y * dual[f, 1, 1] + z * dual[f, 1, 2]
-    w = 1.0 - u - v
-    return w * heights[f, 0] > slack and u * heights[f, 1] > slack and v * heights[f, 2] > slack
 
 
 @njit(cache=True, nogil=True)
@@ -226,32 +212,43 @@ def _plane_distance(
 
 
 @njit(cache=True, nogil=True)
-def _distance_to_triangle(o: np.ndarray, d: np.ndarray, t: float, g: int, triangles: np.ndarray) -> float:
-    """Distance from the ray's point at t (on face g's plane) to the triangle g: 0 inside, else to the
-    nearest of its edges."""
-    p = np.empty(3)
-    for c in range(3):
-        p[c] = d[c] * t + o[c]
-    best = math.inf
-    inside = True
-    for k in range(3):
-        a = triangles[g, k]
-        b = triangles[g, (k + 1) % 3]
-        opposite = triangles[g, (k + 2) % 3]
-        ex, ey, ez = b[0] - a[0], b[1] - a[1], b[2] - a[2]
-        px, py, pz = p[0] - a[0], p[1] - a[1], p[2] - a[2]
-        qx, qy, qz = opposite[0] - a[0], opposite[1] - a[1], opposite[2] - a[2]
-        # The point and the opposite vertex on one side of the edge: compare the cross products' sense.
-        cpx, cpy, cpz = ey * pz - ez * py, ez * px - ex * pz, ex * py - ey * px
-        cqx, cqy, cqz = ey * qz - ez * qy, ez * qx - ex * qz, ex * qy - ey * qx
-        if cpx * cqx + cpy * cqy + cpz * cqz < 0.0:
-            inside = False
-        length2 = ex * ex + ey * ey + ez * ez
-        s = (px * ex + py * ey + pz * ez) / length2 if length2 > 0.0 else 0.0
-        s = min(max(s, 0.0), 1.0)
-        dx, dy, dz = px - s * ex, py - s * ey, pz - s * ez
-        best = min(best, math.sqrt(dx * dx + dy * dy + dz * dz))
-    return 0.0 if inside else best
+def _edge_margins(
+    x: float, y: float, z: float, f: int, triangles: np.ndarray, dual: np.ndarray, heights: np.ndarray
+) -> tuple[float, float, float]:
+    """Signed distances of the point (x, y, z) on face f's plane to the lines of its edges opposite v0,
+    v1 and v2: positive inside the triangle."""
+    x, y, z = x - triangles[f, 0, 0], y - triangles[f, 0, 1], z - triangles[f, 0, 2]
+    u = x * dual[f, 0, 0] + y * dual[f, 0, 1] + z * dual[f, 0, 2]
+    v = x * dual[f, 1, 0] + y * dual[f, 1, 1] + z * dual[f, 1, 2]
+    return (1.0 - u - v) * heights[f, 0], u * heights[f, 1], v * heights[f, 2]
+
+
+@njit(cache=True, nogil=True)
+def _clear_of_edges(
+    point: np.ndarray, f: int, triangles: np.ndarray, dual: np.ndarray, heights: np.ndarray, slack: float
+) -> bool:
+    """True when the point lies inside face f farther than slack from each of its edges' lines."""
+    a, b, c = _edge_margins(point[0], point[1], point[2], f, triangles, dual, heights)
+    return a > slack and b > slack and c > slack
+
+
+@njit(cache=True, nogil=True)
+def _near_face(
+    o: np.ndarray,
+    d: np.ndarray,
+    t: float,
+    g: int,
+    triangles: np.ndarray,
+    dual: np.ndarray,
+    heights: np.ndarray,
+    slack: float,
+) -> bool:
+    """True when the ray's point at t (on face g's plane) lies within slack outside each edge line of
+    face g (the triangle grown by slack along its edges' normals). A degenerate face is never near."""
+    if heights[g, 0] == 0.0:
+        return False
+    a, b, c = _edge_margins(d[0] * t + o[0], d[1] * t + o[1], d[2] * t + o[2], g, triangles, dual, heights)
+    return a >= -slack and b >= -slack and c >= -slack
 
 
 def _pairs(triangles: np.ndarray, normals: np.ndarray, slack: float) -> np.ndarray:
