@@ -116,6 +116,15 @@ def _touched(table: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> int:
 
 
 @njit(cache=True, nogil=True)
+def touched_counts(table: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """(n,) int per row of the (n, 3) cell ranges lo <= ijk < hi: how many cells some triangle touches."""
+    counts = np.empty(len(lo), dtype=np.int64)
+    for i in range(len(lo)):
+        counts[i] = _touched(table, lo[i], hi[i])
+    return counts
+
+
+@njit(cache=True, nogil=True)
 def _cell_range(
     rot: np.ndarray,
     t: np.ndarray,
@@ -306,3 +315,4 @@ def warm_up() -> None:
     grid = (triangles, starts, members, table, np.zeros(3), 1.0, np.ones(3, dtype=np.int64), 1e-6)
     screen_boxes(np.zeros(1, dtype=np.int64), np.eye(3)[None], np.zeros((1, 3)), np.ones((1, 3)), grid)
     unsure_triangles(np.eye(3), np.zeros(3), np.ones(3), grid)
+    touched_counts(table, one, one + 1)

@@ -109,13 +109,7 @@ class TriangleGrid:
         """(n,) bool for (n, 3) axis-aligned bounds: they meet a touched cell (False: no triangle)."""
         low, high = low - self.margin, high + self.margin
         outside = np.any((high < self.low) | (low > self.low + self.dims * self.cell), axis=1)
-        a, b = self._cells(low), self._cells(high) + 1
-        t = self.table
-        count = (
-            t[b[:, 0], b[:, 1], b[:, 2]] - t[a[:, 0], b[:, 1], b[:, 2]] - t[b[:, 0], a[:, 1], b[:, 2]]
-            - t[b[:, 0], b[:, 1], a[:, 2]] + t[a[:, 0], a[:, 1], b[:, 2]] + t[a[:, 0], b[:, 1], a[:, 2]]
-            + t[b[:, 0], a[:, 1], a[:, 2]] - t[a[:, 0], a[:, 1], a[:, 2]]
-        )  # fmt: skip
+        count = box_screen.touched_counts(self.table, self._cells(low), self._cells(high) + 1)
         return (count > 0) & ~outside
 
 
