@@ -99,3 +99,32 @@ def test_importing_gtp_first_runs_openblas_haswell_kernels():
     )
     assert _first_import(code)[0] == "['Haswell']"
     assert _first_import(code, OPENBLAS_CORETYPE="Sandybridge")[0] == "['Sandybridge']"
+
+
+def test_every_bench_script_imports_gtp_before_numpy():
+    """A bench that imports numpy (or a library built on it) before gtp runs on an AVX-512 machine with
+    numpy's and OpenBLAS's own choices, so its figures would not be the service's: each script's first
+    such import is gtp, the service, or bench/_common (which imports gtp first)."""
+    import ast
+    from pathlib import Path
+
+    numeric = {"numpy", "scipy", "trimesh", "sklearn", "numba"}
+    first_party = {"gtp", "service", "_common"}
+    bench = Path(__file__).resolve().parents[2] / "bench"
+    late = []
+    for path in sorted(bench.glob("*.py")):
+        tree = ast.parse(path.read_text())
+        for node in tree.body:
+            if isinstance(node, ast.Import):
+                names = [alias.name.split(".")[0] for alias in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                names = [node.module.split(".")[0]]
+            else:
+                continue
+            if any(name in first_party for name in names):
+                break
+            if any(name in numeric for name in names):
+                late.append(path.name)
+                break
+    assert late == []
+    assert "import gtp" in (bench / "_common.py").read_text()
