@@ -62,6 +62,7 @@ class HitTies:
         n_vertices = int(self.faces.max()) + 1 if len(self.faces) else 0
         self.vertex_offsets, self.vertex_faces = _faces_of_vertices(self.faces, n_vertices)
         self.dual, self.heights = _edge_frames(self.triangles)
+        self._every_face = np.ones(n, dtype=np.bool_)
 
     @property
     def n_partnered(self) -> int:
@@ -72,20 +73,30 @@ class HitTies:
         return self.partners[self.partner_offsets[face] : self.partner_offsets[face + 1]]
 
     def settle(
-        self, origins: np.ndarray, directions: np.ndarray, locations: np.ndarray, faces: np.ndarray
+        self,
+        origins: np.ndarray,
+        directions: np.ndarray,
+        locations: np.ndarray,
+        faces: np.ndarray,
+        allowed: np.ndarray | None = None,
     ) -> int:
         """Settle the ties among the hits in place; how many hits moved to another face.
 
         origins, directions : (m, 3) float, directions unit
         locations           : (m, 3) float hit points (NaN where no hit); changed in place
         faces               : (m,) int hit faces (-1 where no hit); changed in place
+        allowed             : optional (f,) bool: the faces a hit may move to (the hits' own faces must
+                              be among them); every face when None
         """
+        if allowed is None:
+            allowed = self._every_face
         return int(
             _settle(
                 np.ascontiguousarray(origins, dtype=np.float64),
                 np.ascontiguousarray(directions, dtype=np.float64),
                 locations, faces, self.triangles, self.faces, self.normals, self.dual, self.heights,
                 self.vertex_offsets, self.vertex_faces, self.partner_offsets, self.partners, self.slack,
+                np.ascontiguousarray(allowed, dtype=np.bool_),
             )
         )  # fmt: skip
 
@@ -157,6 +168,7 @@ def _settle(
     partner_offsets: np.ndarray,
     partners: np.ndarray,
     slack: float,
+    allowed: np.ndarray,
 ) -> int:
     moved = 0
     for i in range(len(faces)):
@@ -176,6 +188,8 @@ def _settle(
                 first, last = partner_offsets[f], partner_offsets[f + 1]
             for j in range(first, last):
                 g = vertex_faces[j] if k < 3 else partners[j]
+                if not allowed[g]:
+                    continue
                 t = _plane_distance(origins[i], directions[i], g, triangles, normals)
                 if not abs(t - reach) <= slack:
                     continue

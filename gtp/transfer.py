@@ -120,6 +120,12 @@ def cast_line_on_part(
         found[rays[first]] = True
         contact[rays[first]] = where[first]
         face[rays[first]] = faces[first]
+        # A crossing on an edge or a doubled wall of the part: the face settled in float64, among the
+        # part's faces, as for first hits (gtp.ties), not as Embree's float32 traversal met it.
+        rows = np.flatnonzero(found)
+        settled, named = contact[rows], face[rows]
+        caster.ties.settle(origins[rows], -sign * directions[rows], settled, named, on_part)
+        contact[rows], face[rows] = settled, named
         ends.append((found, contact, face))
     (h1, c1, f1), (h2, c2, f2) = ends
     return h1 & h2, c1, f1, c2, f2

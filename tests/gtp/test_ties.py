@@ -186,3 +186,30 @@ def test_hits_on_the_edges_of_a_catalog_object_do_not_depend_on_the_face_named(c
     np.testing.assert_array_equal(first[1], second[1])
     np.testing.assert_array_equal(first[0], second[0])
     np.testing.assert_allclose(first[0], points, atol=1e-9)
+
+
+def test_the_studys_line_cast_settles_a_crossing_on_an_edge_among_the_parts_faces():
+    """cast_line_on_part (the study's transfer) finds crossings through every hit of the line; one on
+    the shared diagonal of a square's two faces gets the lower index, as a first hit does, whichever
+    face Embree met; and never a face off the part."""
+    from gtp.transfer import cast_line_on_part
+
+    square = np.array([[0.0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]])
+    top = trimesh.Trimesh(square, [[0, 1, 2], [0, 2, 3]], process=False)
+    bottom = trimesh.Trimesh(square - [0, 0, 0.5], [[0, 2, 1], [0, 3, 2]], process=False)
+    mesh = trimesh.util.concatenate([top, bottom])
+    rng = np.random.default_rng(1)
+    n = 2000
+    s = rng.uniform(0.05, 0.95, n)
+    directions = np.column_stack([rng.uniform(-0.1, 0.1, (n, 2)), np.ones(n)])
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    points = np.column_stack([s, s, np.zeros(n)]) - 0.25 * directions / directions[:, 2:3]
+    caster = RayCaster(mesh)
+    hit, _, _, c2, f2 = cast_line_on_part(caster, points, directions, np.arange(4))
+    assert hit.all()
+    assert (f2 == 0).all()
+    np.testing.assert_allclose(c2[:, :2], np.column_stack([s, s]), atol=1e-12)
+    # Without face 0 on the part, no crossing is settled onto it, though it has the lower index.
+    hit, _, _, _, f2 = cast_line_on_part(caster, points, directions, np.array([1, 2, 3]))
+    assert hit.any() and (f2[hit] != 0).all()
+    assert (f2[hit] == 1).any()
