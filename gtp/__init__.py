@@ -39,11 +39,16 @@ def _cpu_flags() -> set[str]:
     return set()
 
 
+def _runs_blas_core() -> bool:
+    """True when this CPU can run OpenBLAS's BLAS_CORE kernels (x86-64 with AVX2 and FMA)."""
+    return platform.machine().lower() in ("x86_64", "amd64") and {"avx2", "fma"} <= _cpu_flags()
+
+
 def _pin_numerics() -> None:
     off = os.environ.get("NPY_DISABLE_CPU_FEATURES", "").replace(",", " ").split()
     if "numpy" not in sys.modules:
         os.environ["NPY_DISABLE_CPU_FEATURES"] = " ".join(off + [f for f in CPU_FEATURES_OFF if f not in off])
-        if platform.machine().lower() in ("x86_64", "amd64") and {"avx2", "fma"} <= _cpu_flags():
+        if _runs_blas_core():
             os.environ.setdefault("OPENBLAS_CORETYPE", BLAS_CORE)
         return
     if CPU_FEATURES_OFF[0] in off and "OPENBLAS_CORETYPE" in os.environ:

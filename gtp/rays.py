@@ -20,7 +20,7 @@ from trimesh import util
 from trimesh.ray.ray_pyembree import RayMeshIntersector
 
 from gtp import tol
-from gtp.ties import HitTies
+from gtp.ties import HitTies, plane_distance
 
 _TOL_ZERO = util.TOL_ZERO
 
@@ -54,7 +54,7 @@ class RayCaster:
         origins    : (m, 3) float
         directions : (m, 3) float, unit
         """
-        origins = np.asanyarray(origins, dtype=np.float64)
+        origins = np.ascontiguousarray(origins, dtype=np.float64)
         directions = np.asanyarray(directions, dtype=np.float64)
         m = len(origins)
         hit, locations, faces = _no_hits(m)
@@ -64,7 +64,7 @@ class RayCaster:
         query = self._scene.run(origins, directions)
         _locate(
             np.asarray(query, dtype=np.int64), self._plane_origins, self.face_normals,
-            np.ascontiguousarray(origins), directions, hit, locations, faces,
+            origins, directions, hit, locations, faces,
         )  # fmt: skip
         self.ties.settle(origins, directions, locations, faces)
         return hit, locations, faces
@@ -97,7 +97,6 @@ class RayCaster:
 # trimesh's unitize and planes_lines, compiled, operation for operation in the same order, so the same
 # bits (tests/gtp/test_rays.py compares them): each row's dot product of three terms summed left to right,
 # as numpy's dot with a vector of ones sums them; no fused multiply-adds (numba contracts none).
-_PARALLEL = tol.PLANE_PARALLEL
 
 
 @njit(cache=True, nogil=True)
@@ -129,15 +128,9 @@ def _locate(
         t = query[i]
         if t == -1:
             continue
-        a = (plane_origins[t, 0] - origins[i, 0]) * normals[t, 0]
-        b = (plane_origins[t, 1] - origins[i, 1]) * normals[t, 1]
-        c = (plane_origins[t, 2] - origins[i, 2]) * normals[t, 2]
-        along = a + b + c
-        toward = directions[i, 0] * normals[t, 0] + directions[i, 1] * normals[t, 1]
-        toward = toward + directions[i, 2] * normals[t, 2]
-        if not abs(toward) > _PARALLEL:
+        meets, distance = plane_distance(origins[i], directions[i], plane_origins[t], normals[t])
+        if not meets:
             continue
-        distance = along / toward
         for k in range(3):
             locations[i, k] = directions[i, k] * distance + origins[i, k]
         hit[i] = True

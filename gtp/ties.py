@@ -178,7 +178,7 @@ def _settle(
         partnered = partner_offsets[f + 1] > partner_offsets[f]
         if not partnered and _clear_of_edges(locations[i], f, triangles, dual, heights, slack):
             continue
-        reach = _plane_distance(origins[i], directions[i], f, triangles, normals)
+        _, reach = plane_distance(origins[i], directions[i], triangles[f, 0], normals[f])
         best, best_away = -1, True
         for k in range(3 + 1):
             if k < 3:
@@ -190,8 +190,8 @@ def _settle(
                 g = vertex_faces[j] if k < 3 else partners[j]
                 if not allowed[g]:
                     continue
-                t = _plane_distance(origins[i], directions[i], g, triangles, normals)
-                if not abs(t - reach) <= slack:
+                meets, t = plane_distance(origins[i], directions[i], triangles[g, 0], normals[g])
+                if not meets or not abs(t - reach) <= slack:
                     continue
                 if not _near_face(origins[i], directions[i], t, g, triangles, dual, heights, slack):
                     continue
@@ -201,7 +201,7 @@ def _settle(
                     best, best_away = g, away
         if best < 0 or best == f:
             continue
-        t = _plane_distance(origins[i], directions[i], best, triangles, normals)
+        _, t = plane_distance(origins[i], directions[i], triangles[best, 0], normals[best])
         for c in range(3):
             locations[i, c] = directions[i, c] * t + origins[i, c]
         faces[i] = best
@@ -210,19 +210,19 @@ def _settle(
 
 
 @njit(cache=True, nogil=True)
-def _plane_distance(
-    o: np.ndarray, d: np.ndarray, g: int, triangles: np.ndarray, normals: np.ndarray
-) -> float:
-    """Distance along the ray to face g's plane, as the first-hit step computes it (inf when parallel)."""
-    a = (triangles[g, 0, 0] - o[0]) * normals[g, 0]
-    b = (triangles[g, 0, 1] - o[1]) * normals[g, 1]
-    c = (triangles[g, 0, 2] - o[2]) * normals[g, 2]
+def plane_distance(o: np.ndarray, d: np.ndarray, point: np.ndarray, normal: np.ndarray) -> tuple[bool, float]:
+    """(meets, distance) along the ray o + t d to the plane through point with the unit normal: False
+    when the ray is parallel to it. The first-hit step (gtp.rays) and the settling share it, so a hit
+    settled back onto Embree's face is where that step put it."""
+    a = (point[0] - o[0]) * normal[0]
+    b = (point[1] - o[1]) * normal[1]
+    c = (point[2] - o[2]) * normal[2]
     along = a + b + c
-    toward = d[0] * normals[g, 0] + d[1] * normals[g, 1]
-    toward = toward + d[2] * normals[g, 2]
+    toward = d[0] * normal[0] + d[1] * normal[1]
+    toward = toward + d[2] * normal[2]
     if not abs(toward) > _PARALLEL:
-        return math.inf
-    return along / toward
+        return False, 0.0
+    return True, along / toward
 
 
 @njit(cache=True, nogil=True)
@@ -271,11 +271,12 @@ def _pairs(triangles: np.ndarray, normals: np.ndarray, slack: float) -> np.ndarr
     if len(triangles) < 2:
         return np.zeros((0, 2), dtype=np.int64)
     # A plane up to facing: the normal signed so that its largest component is positive, and its offset.
-    largest = np.abs(normals).argmax(axis=1)
+    magnitude = np.abs(normals)
+    largest = magnitude.argmax(axis=1)
     sign = np.where(normals[np.arange(len(normals)), largest] < 0, -1.0, 1.0)
     canonical = np.ascontiguousarray(normals * sign[:, None])
     offset = _dot(triangles[:, 0], canonical)
-    usable = np.abs(normals).max(axis=1) > 0.0  # a degenerate face has no plane
+    usable = magnitude[np.arange(len(normals)), largest] > 0.0  # a degenerate face has no plane
     up = np.nonzero(usable & (sign > 0))[0]
     down = np.nonzero(usable & (sign < 0))[0]
     if len(up) == 0 or len(down) == 0:

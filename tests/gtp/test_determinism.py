@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+import gtp
 from gtp.grasps import plan_grasps, plan_part_grasps
 from gtp.segmentation import segment_mesh
 
@@ -79,15 +80,9 @@ def test_importing_gtp_first_keeps_numpy_off_its_avx512_loops():
     assert "X86_V4" not in power_loop
 
 
-def _has_avx2_fma() -> bool:
-    import platform
-
-    from gtp import _cpu_flags
-
-    return platform.machine().lower() in ("x86_64", "amd64") and {"avx2", "fma"} <= _cpu_flags()
-
-
-@pytest.mark.skipif(not _has_avx2_fma(), reason="OpenBLAS is pinned only on x86-64 CPUs with AVX2 and FMA")
+@pytest.mark.skipif(
+    not gtp._runs_blas_core(), reason="OpenBLAS is pinned only on x86-64 CPUs with AVX2 and FMA"
+)
 def test_importing_gtp_first_runs_openblas_haswell_kernels():
     """OpenBLAS's AVX-512 kernels (SkylakeX and later) sum matrix products in another order than the
     Haswell kernels every AVX2 machine runs; gtp pins numpy's and scipy's OpenBLAS to Haswell, and

@@ -131,12 +131,12 @@ def test_the_pairs_on_the_door_handle_are_every_pair_the_rule_names():
 def _settled(ties: HitTies, origins, directions, named_faces):
     """Where settle puts hits that Embree is supposed to have reported on named_faces (the location on
     each named face's plane, as the first-hit step computes it)."""
-    from gtp.ties import _plane_distance
+    from gtp.ties import plane_distance
 
     faces = np.asarray(named_faces, dtype=np.int64).copy()
     locations = np.empty((len(faces), 3))
     for i, f in enumerate(faces):
-        t = _plane_distance(origins[i], directions[i], f, ties.triangles, ties.normals)
+        _, t = plane_distance(origins[i], directions[i], ties.triangles[f, 0], ties.normals[f])
         locations[i] = directions[i] * t + origins[i]
     ties.settle(origins, directions, locations, faces)
     return locations, faces
