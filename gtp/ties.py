@@ -179,7 +179,7 @@ def _settle(
         if not partnered and _clear_of_edges(locations[i], f, triangles, dual, heights, slack):
             continue
         _, reach = plane_distance(origins[i], directions[i], triangles[f, 0], normals[f])
-        best, best_away = -1, True
+        best, best_away, best_t = -1, True, 0.0
         for k in range(3 + 1):
             if k < 3:
                 v = corners[f, k]
@@ -198,12 +198,11 @@ def _settle(
                 toward = directions[i, 0] * normals[g, 0] + directions[i, 1] * normals[g, 1]
                 away = toward + directions[i, 2] * normals[g, 2] >= 0.0
                 if best < 0 or (best_away and not away) or (away == best_away and g < best):
-                    best, best_away = g, away
+                    best, best_away, best_t = g, away, t
         if best < 0 or best == f:
             continue
-        _, t = plane_distance(origins[i], directions[i], triangles[best, 0], normals[best])
         for c in range(3):
-            locations[i, c] = directions[i, c] * t + origins[i, c]
+            locations[i, c] = directions[i, c] * best_t + origins[i, c]
         faces[i] = best
         moved += 1
     return moved
