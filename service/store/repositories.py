@@ -341,13 +341,16 @@ def get_parts_of_object(session: Session, object_id: int) -> list[PartRow]:
 
 
 def get_parts_with_grasps(session: Session, part_ids: Sequence[int]) -> dict[int, PartRow]:
-    """Stored parts by id, with their grasps, blobs, points (points_of) and object loaded."""
+    """Stored parts by id, in id order, with their grasps, blobs, points (points_of) and object loaded."""
     if not part_ids:
         return {}
+    # In id order: without it Postgres returns rows as they lie on disk, which the deletes and updates
+    # before a read change, and every caller that iterates the dict would see another order.
     query = (
         sa.select(PartRow)
         .where(PartRow.id.in_([int(i) for i in part_ids]))
         .options(selectinload(PartRow.object), selectinload(PartRow.tag_rows))
+        .order_by(PartRow.id)
     )
     rows = list(session.scalars(query))
     _load_grasps(session, rows)
