@@ -8,8 +8,9 @@ and prints table + index bytes per part. Postgres is used when --postgres names 
     .venv/bin/python bench/bench_storage.py --parts 2000
     .venv/bin/python bench/bench_storage.py --parts 2000 --postgres postgresql+psycopg://postgres@127.0.0.1:5432/postgres
 
---shared stores every mesh in --meshes instead (real scans, each once, no copies): what a catalog of
-scans costs, where the kept meshes weigh most.
+--shared stores every mesh in --meshes instead (real scans), then copies their rows the same way: what
+a catalog of scans costs, where the kept meshes weigh most. --parts 0 keeps each scan once (a small
+database, where each table's and index's first pages weigh on every part).
 """
 
 from __future__ import annotations
@@ -134,11 +135,7 @@ def measure(url: str, n_parts: int, shared: Path | None = None) -> list[str]:
         load_meshes(url, shared)
     engine = sa.create_engine(url)
     try:
-        if shared is None:
-            stored = replicate(engine, n_parts)
-        else:
-            with engine.connect() as db:
-                stored = int(db.scalar(sa.text("SELECT count(*) FROM parts")) or 0)
+        stored = replicate(engine, n_parts)
         if engine.dialect.name == "postgresql":
             with engine.connect().execution_options(isolation_level="AUTOCOMMIT") as db:
                 db.execute(sa.text("VACUUM ANALYZE"))
