@@ -10,8 +10,8 @@ from __future__ import annotations
 
 def warm_up() -> None:
     """Compile or load the superquadric solver, the bit count, the box screen, the first-hit steps, the
-    tie settling and the layout screen's nearest-point table."""
-    from gtp import box_screen, fitting_lm, rays, registration, similarity, ties
+    tie settling, the layout screen's nearest-point table and the storage form's walk."""
+    from gtp import box_screen, fitting_lm, meshorder, rays, registration, similarity, ties
 
-    for module in (fitting_lm, similarity, box_screen, rays, ties, registration):
+    for module in (fitting_lm, similarity, box_screen, rays, ties, registration, meshorder):
         module.warm_up()

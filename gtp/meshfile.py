@@ -6,12 +6,12 @@ Pure: numpy and trimesh only. Every refusal is a `MeshError` whose message says 
 from __future__ import annotations
 
 import io
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import trimesh
 
-from gtp import tol
+from gtp import meshorder, tol
 
 SUPPORTED_FORMATS = ("stl", "obj", "ply", "off", "glb")
 
@@ -54,6 +54,7 @@ class LoadedMesh:
     format        : the format it was read as, one of SUPPORTED_FORMATS
     input_faces   : (f,) int for each face of `mesh`, its index among the uploaded faces (every body of
                     a scene in order, instances flattened); cleaning drops faces, never reorders them
+                    (`for_storage` does)
     n_input_faces : how many faces were uploaded
     warnings      : sentences about a usable but suspicious mesh (a unit that is probably not metres)
     """
@@ -136,6 +137,22 @@ def load_mesh(data: bytes, file_type: str, *, max_faces: int) -> LoadedMesh:
         input_faces=input_faces,
         n_input_faces=len(faces),
         warnings=_unit_warnings(float(np.linalg.norm(mesh.extents))),
+    )
+
+
+def for_storage(loaded: LoadedMesh) -> LoadedMesh:
+    """The cleaned mesh in storage form (gtp.meshorder): on a grid of about 1e-6 of its diagonal, in a
+    canonical order, so it is kept in about half the bytes. An object is segmented and planned on this
+    form, so what is stored is exactly what its parts and grasps were computed on."""
+    form = meshorder.storage_form(
+        loaded.mesh.vertices,
+        loaded.mesh.faces,
+        degenerate_height=tol.DEGENERATE_HEIGHT,
+        degenerate_area=DEGENERATE_AREA,
+    )
+    mesh = trimesh.Trimesh(vertices=form.vertices, faces=form.faces, process=False, validate=False)
+    return replace(
+        loaded, mesh=mesh, watertight=bool(mesh.is_watertight), input_faces=loaded.input_faces[form.source]
     )
 
 

@@ -20,7 +20,7 @@ from gtp.budget import BudgetExceeded
 from gtp.catalog import CatalogObject, demo_catalog
 from gtp.grasps import DEFAULT_MU
 from gtp.knowledge import prior_mean
-from gtp.meshfile import LoadedMesh, MeshError, UnsupportedFormat, load_mesh, normalise_format
+from gtp.meshfile import LoadedMesh, MeshError, UnsupportedFormat, for_storage, load_mesh, normalise_format
 from gtp.robot_grasps import plan_part_robot_grasps, plan_robot_grasps
 from gtp.segmentation import SegmentParams
 from gtp.similarity import N_BYTES, occupancy_bits
@@ -222,6 +222,8 @@ def _compute_and_store(
 
     gripper = resolve_gripper(gripper, gripper_width)
 
+    # Segmented, planned and kept in storage form: the stored mesh is the one the parts were cut from.
+    loaded = for_storage(loaded)
     mesh = loaded.mesh
     progress(0.1, "segmenting")
     segmentation = segment(service, mesh)
@@ -384,7 +386,7 @@ def load_demo(service: Service, gripper: Gripper | str | None = None) -> list[St
 
     stored = []
     for item in demo_catalog():
-        done, _ = store_upload(
+        done, loaded = store_upload(
             service,
             export_ply(item.mesh),
             "ply",
@@ -394,27 +396,30 @@ def load_demo(service: Service, gripper: Gripper | str | None = None) -> list[St
             mu=DEFAULT_MU,
             gripper=gripper,
         )
-        _tag_demo_parts(service, done.row.id, item)
+        # The stored faces are the storage form's: each names the generated face it came from.
+        _tag_demo_parts(service, done.row.id, item, for_storage(loaded).input_faces)
         stored.append(done)
     return stored
 
 
-def _tag_demo_parts(service: Service, object_id: int, item: CatalogObject) -> None:
+def _tag_demo_parts(service: Service, object_id: int, item: CatalogObject, input_faces: np.ndarray) -> None:
     """Tag each stored part of a catalog object with the name of the generated part ('handle', 'neck',
     'bulb' ...) that holds at least half of its faces, so that `task=handle` works on the demo catalog.
 
     Also for a demo object stored before the demo was tagged (or by a run stopped before this step), but
-    never over tags a user set: an object with any tagged part is left as it is."""
+    never over tags a user set: an object with any tagged part is left as it is.
+
+    input_faces: (f,) int for each stored face, the generated face it is (LoadedMesh.input_faces)."""
     names: dict[int, str] = {}
     with service.db.read() as session:  # a write lock only when there is something to tag
         parts = repositories.get_parts_of_object(session, object_id)
         if any(repositories.tags_of(part) for part in parts):
             return
         labels = repositories.object_face_labels(session, object_id)
-        if labels is None or len(labels) != len(item.face_labels):
-            return  # the stored mesh is not the generated one face for face: no truth to read
+        if labels is None or len(labels) != len(input_faces) or input_faces.max() >= len(item.face_labels):
+            return  # the stored mesh is not made of the generated one's faces: no truth to read
         for part in parts:
-            truth = item.face_labels[labels == part.index]
+            truth = item.face_labels[input_faces][labels == part.index]
             if len(truth) == 0:
                 continue
             counts = np.bincount(truth, minlength=len(item.part_names))

@@ -337,7 +337,8 @@ def test_the_demo_catalog_comes_tagged_with_its_part_names_and_task_picks_them(m
         tags[name] = {t for p in parts for t in client.get(f"/parts/{p['id']}").json()["tags"]}
     assert {"handle", "shank"} <= tags["screwdriver"] and "handle" in tags["mug"] and "neck" in tags["bottle"]
     files = {"mesh": ("query.stl", sm.export(screwdriver().mesh, "stl"))}
-    query = {"exclude_object_id": str(stored["screwdriver"]), "task": "handle"}
+    # Every stored part matched (top_k 20): the task, not the ranking, decides which grasps come back.
+    query = {"exclude_object_id": str(stored["screwdriver"]), "task": "handle", "top_k": "20"}
     body = client.post("/transfer", files=files, data=query).json()
     assert body["grasps"] and all("handle" in g["tags"] for g in body["grasps"])
     assert {g["source_category"] for g in body["grasps"]} <= {"mug"}  # the only other handle in the catalog

@@ -115,8 +115,11 @@ def test_part_detail_has_its_grasps_with_ids(client, capsule_stl) -> None:
 
 
 def test_stored_grasps_report_the_normals_of_the_faces_they_hold(client, capsule_stl) -> None:
-    """A block stores no normals the kept mesh gives: every reader that reports them gets them back."""
+    """A block stores no normals the kept mesh gives: every reader that reports them gets them back.
+    The kept mesh is the upload in storage form (on its grid), and the normals are that mesh's."""
     import trimesh
+
+    from gtp.meshfile import for_storage, load_mesh
 
     stored = post_parts(client, capsule_stl).json()
     object_id = stored["object"]["id"]
@@ -124,7 +127,7 @@ def test_stored_grasps_report_the_normals_of_the_faces_they_hold(client, capsule
     detail = [g for p in stored["parts"] for g in client.get(f"/parts/{p['id']}").json()["grasps"]]
     assert len(listed) == len(detail) > 0
     by_id = {g["id"]: g for g in detail}
-    mesh = trimesh.load(trimesh.util.wrap_as_stream(capsule_stl), file_type="stl")
+    mesh = for_storage(load_mesh(capsule_stl, "stl", max_faces=10**6)).mesh
     for grasp in listed[:20]:
         one = client.get(f"/grasps/{grasp['id']}").json()
         assert one["normals"] == by_id[grasp["id"]]["normals"] == grasp["normals"]

@@ -1,11 +1,12 @@
-"""The kept mesh of a stored object (objects.mesh, service.store.meshpack) comes back exactly as it was
-uploaded and cleaned, with the part of every face; and migration 0006, which packs it, keeps every
-object, part and grasp both ways."""
+"""The kept mesh of a stored object (objects.mesh, service.store.meshpack) comes back exactly as it
+was uploaded, cleaned and put in storage form, with the part of every face; and migration 0006, which
+packs it, keeps every object, part and grasp both ways."""
 
 from __future__ import annotations
 
 import json
 import zlib
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,13 +15,15 @@ import sqlalchemy as sa
 from alembic import command
 from sqlalchemy.orm import Session
 
-from gtp.meshfile import load_mesh
+from gtp.meshfile import for_storage, load_mesh
 from gtp.segmentation import segment_mesh
 from service.settings import Settings
 from service.store import repositories
 from service.store.meshpack import pack_mesh, unpack_mesh
 from service.store.migrate import alembic_config, upgrade
 from service.usecases import Service, store_upload
+
+MESHES = Path(__file__).resolve().parents[3] / "shared" / "meshes"
 
 
 def _bits(a: np.ndarray) -> np.ndarray:
@@ -58,9 +61,60 @@ def test_a_packed_mesh_keeps_what_is_absent_absent() -> None:
         unpack_mesh(b"gm")
 
 
+def _storage_form_of(mesh):
+    from gtp import meshorder, tol
+    from gtp.meshfile import DEGENERATE_AREA
+
+    return meshorder.storage_form(
+        mesh.vertices, mesh.faces, degenerate_height=tol.DEGENERATE_HEIGHT, degenerate_area=DEGENERATE_AREA
+    )
+
+
+def test_a_mesh_in_storage_form_packs_smaller_and_comes_back_bit_for_bit() -> None:
+    from gtp.catalog import door_handle_extender
+
+    mesh = door_handle_extender().mesh  # a union of bodies, as scans are: no regular rings of vertices
+    form = _storage_form_of(mesh)
+    labels = np.arange(len(form.faces)) * 3 // len(form.faces)
+    value = pack_mesh(form.vertices, form.faces, labels)
+    assert value[2] == 2  # format version 2: grid vertices, walked faces
+    back = unpack_mesh(value)
+    assert back.vertices is not None and np.array_equal(_bits(back.vertices), _bits(form.vertices))
+    assert back.faces is not None and np.array_equal(back.faces, form.faces)
+    assert back.labels is not None and np.array_equal(back.labels, labels)
+    # The same mesh as it came (float64 off the grid, faces in their own order) takes version 1.
+    as_given = pack_mesh(mesh.vertices, mesh.faces, labels)
+    assert as_given[2] == 1 and len(value) < 0.65 * len(as_given)
+
+
+@pytest.mark.skipif(not MESHES.is_dir(), reason=f"the shared meshes are not at {MESHES}")
+def test_a_scan_in_storage_form_packs_in_about_half_the_bytes() -> None:
+    loaded = load_mesh((MESHES / "wt_nut_screwdriver.ply").read_bytes(), "ply", max_faces=10**6)
+    kept = for_storage(loaded).mesh
+    value = pack_mesh(kept.vertices, kept.faces, None)
+    assert len(value) < 0.6 * len(pack_mesh(loaded.mesh.vertices, loaded.mesh.faces, None))
+    back = unpack_mesh(value)
+    assert back.vertices is not None and np.array_equal(_bits(back.vertices), _bits(kept.vertices))
+
+
+def test_either_half_of_version_2_applies_alone() -> None:
+    from gtp.catalog import screwdriver
+
+    form = _storage_form_of(screwdriver().mesh)
+    shuffled = form.faces[np.random.default_rng(0).permutation(len(form.faces))]
+    off_grid = form.vertices + 1e-9 * np.random.default_rng(1).normal(size=form.vertices.shape)
+    for vertices, faces in ((form.vertices, shuffled), (off_grid, form.faces)):
+        value = pack_mesh(vertices, faces, None)
+        back = unpack_mesh(value)
+        assert value[2] == 2 and back.faces is not None and np.array_equal(back.faces, faces)
+        assert back.vertices is not None and np.array_equal(_bits(back.vertices), _bits(vertices))
+    with pytest.raises(ValueError):
+        unpack_mesh(value[:-8])
+
+
 # ---- through the service ------------------------------------------------------------------------
 @pytest.mark.parametrize("fmt", ["stl", "obj"])  # float32 (STL) and decimal (OBJ: float64) vertices
-def test_the_stored_mesh_is_the_uploaded_and_cleaned_mesh(clean_database: str, fmt: str) -> None:
+def test_the_stored_mesh_is_the_uploaded_mesh_cleaned_in_storage_form(clean_database: str, fmt: str) -> None:
     data = sm.export(sm.dumbbell(), fmt)
     service = Service.from_settings(Settings(database_url=clean_database, grasps_per_part=4))
     try:
@@ -71,13 +125,15 @@ def test_the_stored_mesh_is_the_uploaded_and_cleaned_mesh(clean_database: str, f
             labels = repositories.object_face_labels(session, stored.row.id)
     finally:
         service.close()
-    cleaned = load_mesh(data, fmt, max_faces=10**6).mesh
+    cleaned = load_mesh(data, fmt, max_faces=10**6)
+    kept = for_storage(cleaned).mesh
     assert mesh is not None and labels is not None
     vertices, faces = mesh
-    assert np.array_equal(_bits(vertices), _bits(cleaned.vertices))
-    assert np.array_equal(faces, cleaned.faces)
-    assert np.array_equal(labels, segment_mesh(cleaned, seed=0).face_labels)
-    assert np.array_equal(loaded.mesh.faces, cleaned.faces)
+    assert np.array_equal(_bits(vertices), _bits(kept.vertices))
+    assert np.array_equal(faces, kept.faces)
+    # The parts were cut from the kept mesh itself.
+    assert np.array_equal(labels, segment_mesh(kept, seed=0).face_labels)
+    assert np.array_equal(loaded.mesh.faces, cleaned.mesh.faces)
 
 
 # ---- migration 0006 -----------------------------------------------------------------------------
