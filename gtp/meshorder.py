@@ -1,5 +1,5 @@
 """The form a mesh is stored in: vertices on a fine grid, faces and vertices in a canonical order, and
-the face traversal that codes that order in about half a byte a face.
+the face traversal that codes that order in under a byte a face.
 
 A kept mesh is most of what a catalog of scans stores (their float32 vertices carry noise in every
 bit, and an upload's face order is arbitrary). Before an object is segmented and stored, gtp puts its
