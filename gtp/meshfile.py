@@ -144,16 +144,16 @@ def for_storage(loaded: LoadedMesh) -> LoadedMesh:
     """The cleaned mesh in storage form (gtp.meshorder): on a grid of about 1e-6 of its diagonal, in a
     canonical order, so it is kept in about half the bytes. An object is segmented and planned on this
     form, so what is stored is exactly what its parts and grasps were computed on."""
-    form = meshorder.storage_form(
-        loaded.mesh.vertices,
-        loaded.mesh.faces,
-        degenerate_height=tol.DEGENERATE_HEIGHT,
-        degenerate_area=DEGENERATE_AREA,
-    )
+    form = in_storage_form(loaded.mesh.vertices, loaded.mesh.faces)
     mesh = trimesh.Trimesh(vertices=form.vertices, faces=form.faces, process=False, validate=False)
     return replace(
         loaded, mesh=mesh, watertight=bool(mesh.is_watertight), input_faces=loaded.input_faces[form.source]
     )
+
+
+def in_storage_form(vertices: np.ndarray, faces: np.ndarray) -> meshorder.StorageForm:
+    """meshorder.storage_form of a cleaned mesh's arrays, dropping faces by cleaning's own test."""
+    return meshorder.storage_form(vertices, faces, kept=_kept_on)
 
 
 def _check_face_count(n_faces: int, max_faces: int) -> None:
@@ -255,15 +255,11 @@ def _clean(vertices: np.ndarray, faces: np.ndarray) -> tuple[trimesh.Trimesh, np
     diagonal = float(np.linalg.norm(mesh.extents)) if len(mesh.vertices) else 0.0
     if diagonal == 0.0:
         raise MeshError("all vertices of the mesh are at one point; upload a mesh with volume")
-    keep = mesh.nondegenerate_faces(height=diagonal * tol.DEGENERATE_HEIGHT)  # (f,) bool
-    keep &= mesh.area_faces > DEGENERATE_AREA * diagonal**2
+    keep = _kept_faces(mesh, diagonal)
     if not keep.any():
         raise MeshError("every face of the mesh has zero area; upload a mesh with volume")
     mesh.update_faces(keep)
     input_faces = input_faces[keep]
-    unique = mesh.unique_faces()  # (f,) bool: the first of every set of faces on the same vertices
-    mesh.update_faces(unique)
-    input_faces = input_faces[unique]
     mesh.remove_unreferenced_vertices()
 
     # Flat: the vertices span (almost) no extent along some direction, so there is no volume.
@@ -277,6 +273,25 @@ def _clean(vertices: np.ndarray, faces: np.ndarray) -> tuple[trimesh.Trimesh, np
     if len(mesh.faces) != len(input_faces):
         raise AssertionError("fixing normals changed the face count; input_faces would be wrong")
     return mesh, input_faces
+
+
+def _kept_faces(mesh: trimesh.Trimesh, diagonal: float) -> np.ndarray:
+    """(f,) bool the faces cleaning keeps: not degenerate (no side of their bounding rectangle under
+    tol.DEGENERATE_HEIGHT of the diagonal, area over DEGENERATE_AREA of its square), and of faces on the
+    same three vertices, the first."""
+    keep = mesh.nondegenerate_faces(height=diagonal * tol.DEGENERATE_HEIGHT)
+    keep &= mesh.area_faces > DEGENERATE_AREA * diagonal**2
+    kept = np.flatnonzero(keep)
+    first = trimesh.grouping.unique_rows(np.sort(np.asarray(mesh.faces)[kept], axis=1))[0]
+    out = np.zeros(len(mesh.faces), dtype=bool)
+    out[kept[first]] = True
+    return out
+
+
+def _kept_on(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """_kept_faces of the mesh of these arrays (the storage form's grid drops faces as cleaning does)."""
+    mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False, validate=False)
+    return _kept_faces(mesh, float(np.linalg.norm(mesh.extents)))
 
 
 # A body's volume this close to zero, relative to the sum of its faces' absolute terms, is decided by

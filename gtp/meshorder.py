@@ -24,6 +24,7 @@ is integer arithmetic; pure numpy and numba.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -75,51 +76,28 @@ def grid_step(diagonal: float) -> float:
 
 
 def storage_form(
-    vertices: np.ndarray, faces: np.ndarray, *, degenerate_height: float, degenerate_area: float
+    vertices: np.ndarray, faces: np.ndarray, *, kept: Callable[[np.ndarray, np.ndarray], np.ndarray]
 ) -> StorageForm:
     """The mesh on its grid in canonical order (module docstring).
 
-    degenerate_height, degenerate_area: relative to the diagonal (and its square), the bounds below
-    which a face that the rounding flattened is dropped, as cleaning drops faces.
+    kept: (vertices (v, 3) float, faces (f, 3) int) -> (f,) bool the faces to keep of the mesh on the
+    grid (cleaning's own test, so a face the rounding flattened or made a repeat is dropped as cleaning
+    would drop it).
     """
     v = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
     f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
-    diagonal = float(np.linalg.norm(np.ptp(v, axis=0)))
-    step = grid_step(diagonal)
+    step = grid_step(float(np.linalg.norm(np.ptp(v, axis=0))))
     grid = np.rint(v / step).astype(np.int64)
     # Rows sorted by (x, y, z): the merge and the first, order-free numbering in one call.
     points, inverse = np.unique(grid, axis=0, return_inverse=True)
     f = inverse.reshape(-1)[f]
-    source = np.arange(len(f), dtype=np.int64)
-    keep = _surviving(points * step, f, diagonal, degenerate_height, degenerate_area)
-    f, source = f[keep], source[keep]
-    f, source = _sorted_faces(f, source)
+    source = np.flatnonzero(kept(points * step, f))
+    f, source = _sorted_faces(f[source], source)
     walk = traverse(f, len(points))
     order = np.argsort(walk.renumber[walk.renumber >= 0])
     used = np.flatnonzero(walk.renumber >= 0)[order]
     # + 0.0: a coordinate rounded to -0.0 is stored as 0.0.
     return StorageForm(vertices=points[used] * step + 0.0, faces=walk.faces, source=source[walk.source])
-
-
-def _surviving(v: np.ndarray, f: np.ndarray, diagonal: float, height: float, area: float) -> np.ndarray:
-    """(f,) bool: faces on three distinct points, not flattened, and the first on their vertex set."""
-    distinct = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])
-    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
-    doubled = np.linalg.norm(np.cross(b - a, c - a), axis=1)
-    longest = np.max(
-        np.stack(
-            [np.linalg.norm(b - a, axis=1), np.linalg.norm(c - b, axis=1), np.linalg.norm(a - c, axis=1)]
-        ),
-        axis=0,
-    )
-    with np.errstate(divide="ignore", invalid="ignore"):
-        tall = np.where(longest > 0, doubled / np.maximum(longest, 1e-300), 0.0) > height * diagonal
-    keep = distinct & tall & (doubled / 2 > area * diagonal**2)
-    # Among faces on one vertex set, the first kept one stays.
-    _, first = np.unique(np.sort(f[keep], axis=1), axis=0, return_index=True)
-    out = np.zeros(len(f), dtype=bool)
-    out[np.flatnonzero(keep)[first]] = True
-    return out
 
 
 def _sorted_faces(f: np.ndarray, source: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

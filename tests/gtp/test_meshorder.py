@@ -9,16 +9,14 @@ import numpy as np
 import pytest
 import trimesh
 
-from gtp import catalog, meshorder, tol
-from gtp.meshfile import DEGENERATE_AREA, load_mesh
+from gtp import catalog, meshorder
+from gtp.meshfile import in_storage_form, load_mesh
 
 MESHES = Path(__file__).resolve().parents[3] / "shared" / "meshes"
 
 
 def _form(vertices: np.ndarray, faces: np.ndarray) -> meshorder.StorageForm:
-    return meshorder.storage_form(
-        vertices, faces, degenerate_height=tol.DEGENERATE_HEIGHT, degenerate_area=DEGENERATE_AREA
-    )
+    return in_storage_form(vertices, faces)
 
 
 def _catalog_meshes() -> list[trimesh.Trimesh]:

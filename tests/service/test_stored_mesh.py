@@ -15,7 +15,7 @@ import sqlalchemy as sa
 from alembic import command
 from sqlalchemy.orm import Session
 
-from gtp.meshfile import for_storage, load_mesh
+from gtp.meshfile import for_storage, in_storage_form, load_mesh
 from gtp.segmentation import segment_mesh
 from service.settings import Settings
 from service.store import repositories
@@ -62,12 +62,7 @@ def test_a_packed_mesh_keeps_what_is_absent_absent() -> None:
 
 
 def _storage_form_of(mesh):
-    from gtp import meshorder, tol
-    from gtp.meshfile import DEGENERATE_AREA
-
-    return meshorder.storage_form(
-        mesh.vertices, mesh.faces, degenerate_height=tol.DEGENERATE_HEIGHT, degenerate_area=DEGENERATE_AREA
-    )
+    return in_storage_form(mesh.vertices, mesh.faces)
 
 
 def test_a_mesh_in_storage_form_packs_smaller_and_comes_back_bit_for_bit() -> None:
