@@ -1,4 +1,5 @@
-"""The `gtp` command line: serve, db upgrade, demo, ingest DIR, transfer|segment|grasps FILE, eval.
+"""The `gtp` command line: serve, db upgrade, demo, ingest DIR, transfer|segment|grasps FILE, eval,
+eval-compare.
 
 Each subcommand is a function that adds its parser to the group; `SUBCOMMANDS` lists them. Adding one
 (say `eval` from service/evaluation/) is: import its `add_*_command(subparsers)` function and append it
@@ -604,6 +605,7 @@ def add_eval_command(subparsers: Subparsers) -> None:
             out=Path(args.out) if args.out else None,
             names=args.objects.split(",") if args.objects else None,
             progress=not args.no_progress,
+            seeds=args.seeds,
         )
 
     parser = subparsers.add_parser(
@@ -617,9 +619,36 @@ def add_eval_command(subparsers: Subparsers) -> None:
     parser.add_argument("--methods", help="comma-separated transfer methods (unset: all)")
     parser.add_argument("--objects", help="comma-separated object names to keep (unset: all)")
     parser.add_argument("--seed", type=int, default=0, help="seed of every random step")
+    parser.add_argument(
+        "--seeds", type=int, default=1,
+        help="run seeds --seed .. --seed + K - 1 and write seeds.json and seeds.md beside the first seed's "
+        "report (compare two such runs with gtp eval-compare)",
+    )  # fmt: skip
     parser.add_argument("--top-k", type=int, default=3, help="stored parts matched per query part")
     parser.add_argument("--grasps-per-part", type=int, default=64, help="grasps stored per part")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.set_defaults(func=run)
+
+
+def add_eval_compare_command(subparsers: Subparsers) -> None:
+    """`gtp eval-compare BEFORE AFTER`: two `gtp eval --seeds K` runs paired by seed."""
+
+    def run(args: argparse.Namespace) -> int:
+        from service.evaluation.seeds import compare, read_seeds, render_compare
+
+        try:
+            rows = compare(read_seeds(Path(args.before)), read_seeds(Path(args.after)))
+        except ValueError as error:
+            print(f"error: {error}", file=sys.stderr)
+            return 2
+        print(render_compare(rows, args.before, args.after), end="")
+        return 0
+
+    parser = subparsers.add_parser(
+        "eval-compare", help="pair two `gtp eval --seeds K` runs by seed: each figure's mean difference"
+    )
+    parser.add_argument("before", help="seeds.json of the first run, or its --out folder")
+    parser.add_argument("after", help="seeds.json of the second run, or its --out folder")
     parser.set_defaults(func=run)
 
 
@@ -748,6 +777,7 @@ SUBCOMMANDS: list[Callable[[Subparsers], None]] = [
     add_segment_command,
     add_grasps_command,
     add_eval_command,
+    add_eval_compare_command,
     add_export_command,
     add_simulate_command,
     add_worker_command,

@@ -12,11 +12,13 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
+from typing import Any
 
 from service.evaluation.loading import EvalObject, catalog_objects, folder_objects
 from service.evaluation.plots import INSTALL_HINT
 from service.evaluation.protocol import Protocol, evaluate
 from service.evaluation.report import STUDY_TABLE_1, render_markdown, write_outputs
+from service.evaluation.seeds import SEEDS_FILE, evaluate_seeds, render_spread, seeds_record, write_seeds
 
 __all__ = [
     "STUDY_TABLE_1",
@@ -38,8 +40,15 @@ def run_eval(
     out: Path | None,
     names: list[str] | None = None,
     progress: bool = True,
+    seeds: int = 1,
 ) -> int:
-    """Run the evaluation on the catalog (meshes None) or a folder, write the report; an exit status."""
+    """Run the evaluation on the catalog (meshes None) or a folder, write the report; an exit status.
+
+    seeds: run seeds protocol.seed .. + seeds - 1; the report and figures are the first seed's, and
+    seeds.json / seeds.md (service.evaluation.seeds) summarise them all."""
+    if seeds < 1:
+        print(f"--seeds must be at least 1, not {seeds}", file=sys.stderr)
+        return 2
     if meshes is not None and not meshes.is_dir():
         print(f"--meshes {meshes} is not a folder of meshes", file=sys.stderr)
         return 2
@@ -54,7 +63,16 @@ def run_eval(
     if len(objects) < 2:
         print("the evaluation needs at least two objects", file=sys.stderr)
         return 2
-    report = evaluate(objects, protocol, workdir=out, progress=progress)
+
+    workdir = out
+
+    def one(seeded: Protocol) -> dict[str, Any]:
+        if seeds > 1:
+            print(f"seed {seeded.seed} ({seeded.seed - protocol.seed + 1} of {seeds})", file=sys.stderr)
+        return evaluate(objects, seeded, workdir=workdir, progress=progress)
+
+    reports = evaluate_seeds(one, protocol, seeds)
+    report = reports[0]
     figures = write_outputs(report, out, title)
     for stale in out.glob("eval.db*"):
         stale.unlink()
@@ -63,4 +81,9 @@ def run_eval(
     paths = " and ".join(str(out / name) for name in figures.values())
     drawn = f"the figures {paths}" if figures else f"no figure (matplotlib is not installed: {INSTALL_HINT})"
     print(f"\nwrote {out / 'report.md'}, {out / 'results.json'} and {drawn}")
+    if seeds > 1:
+        record = seeds_record(reports, objects)
+        write_seeds(record, out)
+        print("\n" + render_spread(record).partition("\n\n")[2])
+        print(f"wrote {out / 'seeds.md'} and {out / SEEDS_FILE} (seed {protocol.seed}'s report above)")
     return 0
