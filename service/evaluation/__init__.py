@@ -82,7 +82,7 @@ def run_eval(
     drawn = f"the figures {paths}" if figures else f"no figure (matplotlib is not installed: {INSTALL_HINT})"
     print(f"\nwrote {out / 'report.md'}, {out / 'results.json'} and {drawn}")
     if seeds > 1:
-        record = seeds_record(reports, objects)
+        record = seeds_record(reports)
         write_seeds(record, out)
         print("\n" + render_spread(record).partition("\n\n")[2])
         print(f"wrote {out / 'seeds.md'} and {out / SEEDS_FILE} (seed {protocol.seed}'s report above)")

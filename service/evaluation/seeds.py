@@ -17,7 +17,6 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from service.evaluation.loading import EvalObject
 from service.evaluation.protocol import Protocol
 
 SEEDS_FILE = "seeds.json"
@@ -40,10 +39,9 @@ def evaluate_seeds(
     return [evaluate_one(replace(protocol, seed=protocol.seed + i)) for i in range(k)]
 
 
-def seeds_record(reports: list[dict[str, Any]], objects: list[EvalObject]) -> dict[str, Any]:
-    """What seeds.json holds: the settings the runs share, and each seed's summary by seed."""
+def seeds_record(reports: list[dict[str, Any]]) -> dict[str, Any]:
+    """What seeds.json holds: the settings the runs share (objects included), and each seed's summary."""
     settings = {key: value for key, value in reports[0]["settings"].items() if key != "seed"}
-    settings["objects"] = [o.name for o in objects]
     return {
         "commit": reports[0]["commit"],
         "settings": settings,
