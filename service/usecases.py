@@ -396,30 +396,33 @@ def load_demo(service: Service, gripper: Gripper | str | None = None) -> list[St
             mu=DEFAULT_MU,
             gripper=gripper,
         )
-        # The stored faces are the storage form's: each names the generated face it came from.
-        _tag_demo_parts(service, done.row.id, item, for_storage(loaded).input_faces)
+        _tag_demo_parts(service, done.row.id, item, loaded)
         stored.append(done)
     return stored
 
 
-def _tag_demo_parts(service: Service, object_id: int, item: CatalogObject, input_faces: np.ndarray) -> None:
+def _tag_demo_parts(service: Service, object_id: int, item: CatalogObject, loaded: LoadedMesh) -> None:
     """Tag each stored part of a catalog object with the name of the generated part ('handle', 'neck',
     'bulb' ...) that holds at least half of its faces, so that `task=handle` works on the demo catalog.
 
     Also for a demo object stored before the demo was tagged (or by a run stopped before this step), but
     never over tags a user set: an object with any tagged part is left as it is.
 
-    input_faces: (f,) int for each stored face, the generated face it is (LoadedMesh.input_faces)."""
+    loaded: the generated mesh as uploaded and cleaned (store_upload); the stored faces are its storage
+    form's, each naming the generated face it came from, which is put together only when there is
+    something to tag."""
     names: dict[int, str] = {}
     with service.db.read() as session:  # a write lock only when there is something to tag
         parts = repositories.get_parts_of_object(session, object_id)
         if any(repositories.tags_of(part) for part in parts):
             return
         labels = repositories.object_face_labels(session, object_id)
+        input_faces = for_storage(loaded).input_faces
         if labels is None or len(labels) != len(input_faces) or input_faces.max() >= len(item.face_labels):
             return  # the stored mesh is not made of the generated one's faces: no truth to read
+        stored_truth = item.face_labels[input_faces]  # (f,) the generated part of each stored face
         for part in parts:
-            truth = item.face_labels[input_faces][labels == part.index]
+            truth = stored_truth[labels == part.index]
             if len(truth) == 0:
                 continue
             counts = np.bincount(truth, minlength=len(item.part_names))

@@ -183,10 +183,16 @@ def _unpack_2(value: bytes) -> StoredMesh:
     return StoredMesh(vertices=vertices, faces=faces, labels=labels)
 
 
-def _uint_section(values: np.ndarray) -> bytes:
+def _uint_planes(values: np.ndarray) -> tuple[bytes, int]:
+    """The byte planes of unsigned values in the smallest of _UINTS that holds them, and its itemsize."""
     top = int(values.max()) if len(values) else 0
     itemsize = next(size for size in _UINTS if top < 1 << (8 * size))
-    return _SECTION.pack(itemsize, len(values)) + _planes(values.astype(_UINTS[itemsize]))
+    return _planes(values.astype(_UINTS[itemsize])), itemsize
+
+
+def _uint_section(values: np.ndarray) -> bytes:
+    planes, itemsize = _uint_planes(values)
+    return _SECTION.pack(itemsize, len(values)) + planes
 
 
 def _sections(body: bytes) -> list[tuple[int, bytes]]:
@@ -289,10 +295,7 @@ def _unpack_vertices(data: bytes, code: int, n: int) -> np.ndarray | None:
 def _pack_faces(faces: np.ndarray | None) -> tuple[bytes, int]:
     if faces is None:
         return b"", 0
-    zigzag = _face_zigzag(np.asarray(faces, dtype=np.int64).reshape(-1, 3))
-    top = int(zigzag.max()) if len(zigzag) else 0
-    itemsize = next(size for size in _UINTS if top < 1 << (8 * size))
-    return _planes(zigzag.astype(_UINTS[itemsize])), itemsize
+    return _uint_planes(_face_zigzag(np.asarray(faces, dtype=np.int64).reshape(-1, 3)))
 
 
 def _unpack_faces(data: bytes, code: int, n: int) -> np.ndarray | None:
