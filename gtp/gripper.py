@@ -9,7 +9,7 @@ is at (0, 0, centre_depth).
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -240,14 +240,31 @@ PRESETS: dict[str, Gripper] = {g.name: g for g in (FRANKA, ROBOTIQ_2F85)}
 DEFAULT_GRIPPER = "robotiq-2f85"
 
 
+# Named grippers beyond the presets (a user's hand from its URDF): the function that finds one by name,
+# set by whoever keeps them (the service keeps them in its database); None knows none.
+_named: Callable[[str], Gripper | None] | None = None
+
+
+def set_named_grippers(find: Callable[[str], Gripper | None] | None) -> None:
+    """Where get_gripper looks up a name that is not a preset (None: presets only)."""
+    global _named
+    _named = find
+
+
 def get_gripper(spec: str | Mapping[str, Any] | Gripper | None = None) -> Gripper:
-    """The Gripper a preset name, a JSON object or None (the default preset) names."""
+    """The Gripper a preset name, a known hand's name, a JSON object or None (the default preset) names."""
     if spec is None:
         return PRESETS[DEFAULT_GRIPPER]
     if isinstance(spec, Gripper):
         return spec
     if isinstance(spec, str):
-        if spec not in PRESETS:
-            raise GripperError(f"unknown gripper preset {spec!r}; presets: {', '.join(sorted(PRESETS))}")
-        return PRESETS[spec]
+        if spec in PRESETS:
+            return PRESETS[spec]
+        found = _named(spec) if _named is not None else None
+        if found is None:
+            raise GripperError(
+                f"unknown gripper {spec!r}; presets: {', '.join(sorted(PRESETS))}, "
+                "or the name of a stored hand"
+            )
+        return found
     return Gripper.from_dict(spec)

@@ -16,6 +16,7 @@ linkage hand such as the 2F-85 it moves along z as the hand closes.
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -223,7 +224,26 @@ def _motion(joint: _Joint, value: float) -> np.ndarray:
     return out
 
 
-def _geometry(collision: object, directory: Path) -> trimesh.Trimesh | None:
+def _mesh_path(filename: str, directory: Path, root: Path) -> Path:
+    """The file a URDF's mesh filename names: relative to the URDF's folder, or (for package:// names
+    whose package folder is not known) the longest tail of the name found under root."""
+    name = filename
+    for prefix in ("package://", "file://"):
+        if name.startswith(prefix):
+            name = name[len(prefix) :]
+    top = root.resolve()
+    parts = Path(name).parts
+    candidates = [directory / name] + [
+        base / Path(*parts[i:]) for i in range(len(parts)) for base in (directory, root)
+    ]
+    for path in candidates:
+        resolved = path.resolve()
+        if resolved.is_relative_to(top) and resolved.is_file():
+            return resolved
+    raise HandError(f"the URDF names mesh {filename!r}, which is not in the upload")
+
+
+def _geometry(collision: object, directory: Path, root: Path | None = None) -> trimesh.Trimesh | None:
     """One collision element of a parsed URDF link as a mesh in the link frame."""
     geometry = collision.geometry  # type: ignore[attr-defined]
     origin = collision.origin if collision.origin is not None else np.eye(4)  # type: ignore[attr-defined]
@@ -234,15 +254,7 @@ def _geometry(collision: object, directory: Path) -> trimesh.Trimesh | None:
     elif geometry.sphere is not None:
         mesh = trimesh.creation.icosphere(2, geometry.sphere.radius)
     elif geometry.mesh is not None:
-        name = geometry.mesh.filename
-        for prefix in ("package://", "file://"):
-            if name.startswith(prefix):
-                name = name[len(prefix) :]
-        path = (directory / name).resolve()
-        if not path.is_relative_to(directory.resolve()) or not path.is_file():
-            path = directory / Path(name).name
-            if not path.is_file():
-                raise HandError(f"the URDF names mesh {geometry.mesh.filename!r}, which is not in the upload")
+        path = _mesh_path(geometry.mesh.filename, directory, root or directory)
         try:
             loaded = trimesh.load(path, force="mesh")
         except Exception as error:  # noqa: BLE001 - any unreadable mesh is the user's problem to fix
@@ -269,8 +281,10 @@ def load_hand(
     frame: np.ndarray | None = None,
     max_force: float | None = None,
     source: str = "",
+    search_root: Path | None = None,
 ) -> HandModel:
-    """The HandModel of a URDF file whose meshes lie beside it; HandError says what is wrong."""
+    """The HandModel of a URDF file whose meshes lie beside it (or under search_root, for package://
+    names); HandError says what is wrong."""
     import yourdfpy
 
     try:
@@ -281,7 +295,7 @@ def load_hand(
         raise HandError(f"the URDF could not be read: {error}") from error
     _check_names(robot, base_link, finger_joint, pad_links, q_open, q_closed)
     joints = _chain(robot, base_link, finger_joint)
-    links = _link_meshes(robot, base_link, joints, pad_links, urdf.parent)
+    links = _link_meshes(robot, base_link, joints, pad_links, urdf.parent, search_root)
     hand = HandModel(
         name=name,
         joints=joints,
@@ -338,7 +352,12 @@ def _check_names(
 
 
 def _link_meshes(
-    robot: object, base_link: str, joints: list[_Joint], pad_links: tuple[str, str], directory: Path
+    robot: object,
+    base_link: str,
+    joints: list[_Joint],
+    pad_links: tuple[str, str],
+    directory: Path,
+    root: Path | None = None,
 ) -> dict[str, trimesh.Trimesh]:
     """Each link below base_link with collision geometry: its collision elements as one mesh."""
     links: dict[str, trimesh.Trimesh] = {}
@@ -346,7 +365,7 @@ def _link_meshes(
     for link in robot.links:  # type: ignore[attr-defined]
         if link.name not in reached:
             continue
-        parts = [m for m in (_geometry(c, directory) for c in link.collisions) if m is not None]
+        parts = [m for m in (_geometry(c, directory, root) for c in link.collisions) if m is not None]
         if parts:
             joined = trimesh.util.concatenate(parts) if len(parts) > 1 else parts[0]
             assert isinstance(joined, trimesh.Trimesh)
@@ -511,6 +530,8 @@ def preset_hand(name: str) -> HandModel:
 # -- hands by name, and the hand of a Gripper ------------------------------------------------------------
 
 _REGISTERED: dict[str, HandModel] = {}
+# Finds a hand that is neither a preset nor registered here by its name (the service: from its database).
+_finder: Callable[[str], HandModel | None] | None = None
 
 
 def register_hand(hand: HandModel) -> None:
@@ -522,14 +543,24 @@ def unregister_hand(name: str) -> None:
     _REGISTERED.pop(name, None)
 
 
+def set_hand_finder(find: Callable[[str], HandModel | None] | None) -> None:
+    """Where hand_named looks for a name that is neither a preset nor registered (None: nowhere)."""
+    global _finder
+    _finder = find
+
+
 def hand_named(name: str) -> HandModel:
-    """The preset or registered hand of that name; HandError when there is none."""
+    """The registered, preset or found hand of that name; HandError when there is none."""
     if name in _REGISTERED:
         return _REGISTERED[name]
     try:
         return preset_hand(name)
     except KeyError:
-        raise HandError(f"no hand description named {name!r} is known") from None
+        pass
+    found = _finder(name) if _finder is not None else None
+    if found is None:
+        raise HandError(f"no hand description named {name!r} is known")
+    return found
 
 
 def _box_joint(
@@ -599,9 +630,16 @@ def hand_of(gripper: object) -> HandModel:
     return hand_named(name) if name else box_hand(gripper)
 
 
+def approach_width(gripper: object, hand: HandModel | None = None) -> float:
+    """The pad separation the hand approaches with (API v3 `opening`): the gripper's max_opening, at most
+    the hand's own largest opening."""
+    hand = hand or hand_of(gripper)
+    return min(float(gripper.max_opening), hand.max_opening)  # type: ignore[attr-defined]
+
+
 def approach_q(gripper: object, hand: HandModel | None = None) -> float:
     """The joint value the hand approaches with: the gripper's max_opening (a preset's opening may have
     been narrowed by gripper_width), at most the hand's own largest opening."""
     hand = hand or hand_of(gripper)
-    width = min(float(gripper.max_opening), hand.max_opening)  # type: ignore[attr-defined]
+    width = approach_width(gripper, hand)
     return float(hand.q_of_width(width)) if width < hand.max_opening else hand.q_open

@@ -38,11 +38,18 @@ WidthField = Annotated[
     Form(gt=0, le=2.0, description="largest jaw opening, metres; overrides the gripper's (default 0.085)"),
 ]
 MuField = Annotated[float, Form(gt=0, le=10.0, description="Coulomb friction coefficient")]
+SupportPlaneField = Annotated[
+    str | None,
+    Form(
+        description="v3: JSON [a, b, c, d], the plane a*x + b*y + c*z + d = 0 the object stands on, with "
+        "(a, b, c) pointing to the object's side; no part of the hand may cross it"
+    ),
+]
 GripperField = Annotated[
     str | None,
     Form(
-        description="a preset name (GET /grippers: 'franka', 'robotiq-2f85') or a JSON object describing "
-        "a parallel-jaw gripper; default robotiq-2f85"
+        description="a preset name (GET /grippers: 'franka', 'robotiq-2f85'), a hand stored with POST "
+        "/grippers, or a JSON object describing a parallel-jaw gripper; default robotiq-2f85"
     ),
 ]
 RankByField = Annotated[

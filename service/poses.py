@@ -9,6 +9,7 @@ import trimesh
 
 from gtp.gripper import Gripper
 from gtp.jsonlimits import JsonLimits
+from gtp.poses import CollisionChecker
 from gtp.robot_grasps import PoseError, PoseEvaluation, evaluate_poses
 from service.errors import InvalidInput, PayloadTooLarge
 from service.jsonin import parse_json
@@ -44,6 +45,26 @@ def parse_poses(text: str | bytes, limits: JsonLimits | None = None) -> np.ndarr
     return np.asarray(data, dtype=np.float64)
 
 
+def parse_support_plane(text: str | None, limits: JsonLimits | None = None) -> np.ndarray | None:
+    """(4,) the plane [a, b, c, d] of a `support_plane` field with (a, b, c) of unit length; None when the
+    field is absent; InvalidInput for anything but four finite numbers with a non-zero normal."""
+    if text is None or not text.strip():
+        return None
+    hint = "send [a, b, c, d] with a*x + b*y + c*z + d = 0 and (a, b, c) towards the object"
+    data: Any = parse_json(text, "support_plane", limits, hint)
+    if (
+        not isinstance(data, list)
+        or len(data) != 4
+        or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in data)
+    ):
+        raise InvalidInput(f"support_plane must be a JSON array of 4 numbers; {hint}")
+    plane = np.asarray(data, dtype=np.float64)
+    norm = float(np.linalg.norm(plane[:3]))
+    if not np.isfinite(plane).all() or norm < 1e-9:
+        raise InvalidInput(f"support_plane needs finite numbers and a non-zero normal (a, b, c); {hint}")
+    return plane / norm
+
+
 def _is_matrix(pose: Any) -> bool:
     return (
         isinstance(pose, list)
@@ -54,10 +75,19 @@ def _is_matrix(pose: Any) -> bool:
 
 
 def evaluate(
-    service: Service, mesh: trimesh.Trimesh, poses: np.ndarray, *, gripper: Gripper, mu: float
+    service: Service,
+    mesh: trimesh.Trimesh,
+    poses: np.ndarray,
+    *,
+    gripper: Gripper,
+    mu: float,
+    plane: np.ndarray | None = None,
 ) -> PoseEvaluation:
-    """PoseEvaluation of the poses on the mesh, seeded by the service's seed; a bad pose is a 422."""
+    """PoseEvaluation of the poses on the mesh (hands kept above the support plane, when given), seeded by
+    the service's seed; a bad pose is a 422."""
+    checker = CollisionChecker(mesh, plane)
+    rng = np.random.default_rng(service.settings.seed)
     try:
-        return evaluate_poses(mesh, poses, gripper, mu, rng=np.random.default_rng(service.settings.seed))
+        return evaluate_poses(mesh, poses, gripper, mu, rng=rng, checker=checker)
     except PoseError as error:
         raise InvalidInput(str(error)) from error

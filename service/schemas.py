@@ -67,7 +67,7 @@ class GraspOut(BaseModel):
 
     contacts: Pair = Field(description="the two jaw contacts [[x, y, z], [x, y, z]] on the mesh's surface, m")
     normals: Pair = Field(description="outward unit normals of the faces the two contacts lie on")
-    width: float = Field(description="|c2 - c1|: the jaw opening this grasp needs, metres")
+    width: float = Field(description="|c2 - c1|: the distance between the contacts where the pads stop, m")
     quality: float = Field(ge=0, le=1, description=QUALITY)
     pose: Pose | None = Field(
         None,
@@ -78,7 +78,14 @@ class GraspOut(BaseModel):
     robust_quality: float | None = Field(
         None, description="v2: probability of force closure under pose and friction noise, in [0, 1]"
     )
-    collision_free: bool | None = Field(None, description="v2: the opened gripper at pose misses the object")
+    collision_free: bool | None = Field(
+        None,
+        description="v3: every link but the pads clears the object (and the support plane) all along the "
+        "closing sweep from `opening` to the grasp, and the pads clear it until they touch",
+    )
+    opening: float | None = Field(
+        None, description="v3: the pre-grasp pad separation the pose was checked with, m"
+    )
 
 
 GripperLabel = str | dict[str, Any] | None
@@ -232,7 +239,26 @@ class GripperOut(BaseModel):
     palm_min: Vec3
     palm_max: Vec3
     centre_depth: float
-    boxes_at_max_opening: list[GripperBoxOut]
+    boxes_at_max_opening: list[GripperBoxOut] = Field(
+        description="the v2 box envelope of the hand; collision and contacts use the hand's link meshes"
+    )
+    hand: str | None = Field(None, description="the robot description the hand is modelled by")
+    description: str | None = Field(None, description="where the description comes from")
+    frame: str | None = Field(None, description="how the gripper frame relates to the description's own")
+    base_link: str | None = None
+    finger_joint: str | None = None
+    pad_links: list[str] | None = None
+    open: float | None = Field(None, description="finger joint value at the largest opening")
+    closed: float | None = Field(None, description="finger joint value at the smallest opening")
+    min_opening: float | None = None
+    tcp_depth: dict[str, float] | None = Field(
+        None, description="z of the TCP (the pads' midpoint) from the flange at the open and closed widths"
+    )
+    links: list[str] | None = Field(None, description="links with collision geometry")
+    max_force: float | None = Field(None, description="grip force in newtons")
+    joint_values: list[dict[str, float]] | None = Field(
+        None, description="the finger joint value and TCP depth for pad separations from open to closed"
+    )
 
 
 class GrippersOut(BaseModel):
@@ -249,6 +275,7 @@ class EvaluatedGraspOut(BaseModel):
     quality: float
     robust_quality: float
     valid: bool
+    opening: float | None = Field(None, description="the pre-grasp pad separation the pose was checked with")
 
 
 class EvaluateOut(BaseModel):
@@ -456,6 +483,7 @@ class Problem(BaseModel):
 PROBLEM_TEXT = {
     401: "the write needs 'Authorization: Bearer <key>' (the server's GTP_API_KEY), or the key is wrong",
     404: "no object or part has that id",
+    409: "the name is taken, or what is named is still in use (the detail says which)",
     413: "the upload is over GTP_MAX_UPLOAD_BYTES",
     415: "the mesh format is not one of stl, obj, ply, off, glb",
     422: "a field is missing or out of range, or the mesh is empty, broken, degenerate or has too many faces",

@@ -274,6 +274,7 @@ def transfer_mesh(
     task: str | None = None,
     prior: Prior = None,
     source_weight: float | None = None,
+    support_plane: np.ndarray | None = None,
 ) -> TransferOutcome:
     """Grasps for the mesh from the stored parts most similar to each of its parts, posed for the gripper.
 
@@ -289,6 +290,7 @@ def transfer_mesh(
     giving each one's, or None for each grasp's robust quality.
     source_weight: in [0, 1], how much the sources' outcomes count in predicted_success (0: not at all);
     None for 0 when the learned model rates the grasps (it learnt from those outcomes), else 1.
+    support_plane: (4,) [a, b, c, d], the plane the query stands on; no hand may cross it.
     With the learned model and rank_by predicted_success, the answer is pooled (POOL_CARRIED).
     """
     if method not in METHODS:
@@ -311,6 +313,8 @@ def transfer_mesh(
     clock.lap("match")
     # The query's ray caster and collision checker, shared by every transfer and plan below.
     caster, checker = prepared.caster, prepared.checker
+    if support_plane is not None:
+        checker = checker.with_plane(support_plane)
     landed, attempted = _carry_over(
         mesh, caster, segmentation, ranked, stored, gripper_width=hand.max_opening, mu=mu, method=method
     )

@@ -30,13 +30,15 @@ from gtp.meshfile import (
     load_mesh,
     normalise_format,
 )
+from gtp.poses import CollisionChecker
 from gtp.robot_grasps import plan_part_robot_grasps, plan_robot_grasps
 from gtp.segmentation import SegmentParams
 from gtp.similarity import N_BYTES, occupancy_bits
 from gtp.simulation import ShakeTest, SimulationUnavailable, mass_properties
 from service.admission import SingleFlight
 from service.errors import InvalidMesh, NotFound, PayloadTooLarge, UnsupportedMediaType
-from service.grippers import gripper_label, gripper_of_label, resolve_gripper
+from service.grippers import StoredHands, gripper_label, gripper_of_label, resolve_gripper
+from service.grippers import install as install_hands
 from service.helper import MeshReaders, ReadRefused, mesh_readers
 from service.mesh_cache import MeshCache
 from service.part_index import PartIndex
@@ -72,6 +74,11 @@ class Service:
     meshes: MeshCache = field(default_factory=lambda: MeshCache(0))  # prepared query meshes
     models: ModelCache = field(default_factory=ModelCache)  # success models of the stored trials
     readers: MeshReaders | None = None  # processes uploads are parsed in (None: parsed here)
+    hands: StoredHands = field(init=False)  # users' hands (POST /grippers)
+
+    def __post_init__(self) -> None:
+        self.hands = StoredHands(self.db)
+        install_hands(self.hands)
 
     @classmethod
     def from_settings(cls, settings: Settings | None = None) -> Service:
@@ -179,11 +186,20 @@ def segment(service: Service, mesh: trimesh.Trimesh) -> Segmentation:
     return service.meshes.prepare(mesh, service.settings.seed).segmentation
 
 
-def plan(service: Service, mesh: trimesh.Trimesh, n: int, *, gripper: Gripper, mu: float) -> RobotPlanResult:
-    """RobotPlanResult of direct planning of n robust, collision-free grasps on the whole mesh."""
-
+def plan(
+    service: Service,
+    mesh: trimesh.Trimesh,
+    n: int,
+    *,
+    gripper: Gripper,
+    mu: float,
+    plane: np.ndarray | None = None,
+) -> RobotPlanResult:
+    """RobotPlanResult of direct planning of n robust, collision-free grasps on the whole mesh (the hand
+    kept above the support plane, when given)."""
     rng = np.random.default_rng(service.settings.seed)
-    return plan_robot_grasps(mesh, n, gripper, mu, rng=rng)
+    checker = None if plane is None else CollisionChecker(mesh, plane)
+    return plan_robot_grasps(mesh, n, gripper, mu, rng=rng, checker=checker)
 
 
 @dataclass(frozen=True)
@@ -196,7 +212,15 @@ class RatedPlan:
     prior: str
 
 
-def plan_rated(service: Service, mesh: trimesh.Trimesh, n: int, *, gripper: Gripper, mu: float) -> RatedPlan:
+def plan_rated(
+    service: Service,
+    mesh: trimesh.Trimesh,
+    n: int,
+    *,
+    gripper: Gripper,
+    mu: float,
+    plane: np.ndarray | None = None,
+) -> RatedPlan:
     """The n of 2n planned grasps the stored trials' success model rates best (GTP_PRIOR=learned, once it
     exists), else n planned grasps by robust quality; either way with each one's predicted success."""
     model = None
@@ -204,10 +228,10 @@ def plan_rated(service: Service, mesh: trimesh.Trimesh, n: int, *, gripper: Grip
         with service.db.read() as session:
             model = service.models.model(session)
     if model is None:
-        result = plan(service, mesh, n, gripper=gripper, mu=mu)
+        result = plan(service, mesh, n, gripper=gripper, mu=mu, plane=plane)
         rq = result.grasps.robust_quality
         return _rated(result, prior_mean(rq), "robust_quality")
-    result = plan(service, mesh, 2 * n, gripper=gripper, mu=mu)
+    result = plan(service, mesh, 2 * n, gripper=gripper, mu=mu, plane=plane)
     score = query_prior(model, mass_properties(mesh), gripper)
     return _rated(result, prior_mean(score(result.grasps)), "learned", n)
 

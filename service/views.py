@@ -37,6 +37,13 @@ def posed_grasp_views(grasps: Any, pose: np.ndarray, robust: np.ndarray) -> list
     return views
 
 
+def with_opening(view: dict[str, Any], opening: float) -> dict[str, Any]:
+    """The view with each grasp's `opening` (API v3): the pre-grasp pad separation it was checked with."""
+    for grasp in view["grasps"]:
+        grasp["opening"] = round(float(opening), 6)
+    return view
+
+
 def object_view(row: ObjectRow) -> dict[str, Any]:
     return {
         "id": row.id,
@@ -168,16 +175,6 @@ def plan_view(
 def gripper_view(label: str | None) -> str | dict[str, Any] | None:
     """A stored gripper label as JSON: the preset's name, or the custom gripper's object."""
     return json.loads(label) if label is not None and label.startswith("{") else label
-
-
-def gripper_detail_view(gripper: Any) -> dict[str, Any]:
-    """A gripper with its geometry (GET /grippers)."""
-    extents, transforms = gripper.collision_geometry()
-    boxes = [
-        {"name": name, "extents": e.tolist(), "centre": t[:3, 3].tolist()}
-        for name, e, t in zip(("finger -x", "finger +x", "palm"), extents, transforms, strict=True)
-    ]
-    return {**gripper.to_dict(), "boxes_at_max_opening": boxes}
 
 
 def evaluation_view(evaluation: Any, watertight: bool) -> dict[str, Any]:

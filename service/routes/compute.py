@@ -7,6 +7,7 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Form, UploadFile
 
 from gtp.defaults import DEFAULT_METHOD, DEFAULT_MU
+from gtp.hand import approach_width
 from gtp.meshfile import LoadedMesh
 from service import transfer, usecases, views
 from service.bodies import CheckedRoute
@@ -20,6 +21,7 @@ from service.deps import (
     MethodField,
     MuField,
     RankByField,
+    SupportPlaneField,
     Svc,
     TaskField,
     TopKField,
@@ -28,6 +30,8 @@ from service.deps import (
     load_upload,
 )
 from service.grippers import resolve_gripper
+from service.jsonin import limits_of
+from service.poses import parse_support_plane
 from service.schemas import PlanOut, SegmentOut, TransferOut, problem_responses
 from service.usecases import Service
 
@@ -57,16 +61,19 @@ def post_grasps(
     mu: MuField = DEFAULT_MU,
     rank_by: RankByField = "quality",
     file_format: FormatField = None,
+    support_plane: SupportPlaneField = None,
 ) -> dict:
     """Robust, collision-free grasps for the gripper planned directly on the whole mesh, best first."""
     hand = resolve_gripper(gripper, gripper_width)
+    plane = parse_support_plane(support_plane, limits_of(svc.settings))
     _, loaded = load_upload(svc, mesh, file_format)
     if rank_by == "predicted_success":
-        rated = usecases.plan_rated(svc, loaded.mesh, n, gripper=hand, mu=mu)
+        rated = usecases.plan_rated(svc, loaded.mesh, n, gripper=hand, mu=mu, plane=plane)
         view = views.plan_view(rated.result, loaded.watertight, rank_by, rated.predicted, rated.prior)
-        return {**view, "warnings": list(loaded.warnings)}
-    result = usecases.plan(svc, loaded.mesh, n, gripper=hand, mu=mu)
-    return {**views.plan_view(result, loaded.watertight, rank_by), "warnings": list(loaded.warnings)}
+    else:
+        result = usecases.plan(svc, loaded.mesh, n, gripper=hand, mu=mu, plane=plane)
+        view = views.plan_view(result, loaded.watertight, rank_by)
+    return {**views.with_opening(view, approach_width(hand)), "warnings": list(loaded.warnings)}
 
 
 @router.post("/transfer", response_model=TransferOut, summary="Carry stored grasps over to a new mesh")
@@ -83,15 +90,21 @@ def post_transfer(
     method: MethodField = DEFAULT_METHOD,
     file_format: FormatField = None,
     task: TaskField = None,
+    support_plane: SupportPlaneField = None,
 ) -> dict:
     """Grasps for the mesh carried over from the most similar stored parts, posed for the gripper."""
+    plane = parse_support_plane(support_plane, limits_of(svc.settings))
     outcome, loaded = transfer_upload(
         svc, mesh, file_format, top_k=top_k, max_grasps=max_grasps, gripper=gripper,
         gripper_width=gripper_width, mu=mu, exclude_object_ids=exclude_object_id or (), method=method,
-        rank_by=rank_by, task=task,
+        rank_by=rank_by, task=task, support_plane=plane,
     )  # fmt: skip
     warnings = [*loaded.warnings, *outcome.warnings]
-    return {**views.transfer_view(outcome, loaded.watertight), "warnings": warnings}
+    opening = approach_width(resolve_gripper(gripper, gripper_width))
+    return {
+        **views.with_opening(views.transfer_view(outcome, loaded.watertight), opening),
+        "warnings": warnings,
+    }
 
 
 def transfer_upload(

@@ -5,11 +5,12 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, File, Form, Query, Response, UploadFile
+from fastapi import APIRouter, Depends, File, Form, Query, Response, UploadFile
 from fastapi.responses import JSONResponse
 
 from gtp.defaults import DEFAULT_MU
 from gtp.gripper import DEFAULT_GRIPPER, PRESETS
+from gtp.hand import approach_width
 from service import export, views
 from service.bodies import CheckedRoute
 from service.deps import (
@@ -19,32 +20,93 @@ from service.deps import (
     MeshField,
     MuField,
     ObjectId,
+    SupportPlaneField,
     Svc,
     WidthField,
     load_upload,
+    read_file,
+    require_key,
 )
-from service.errors import InvalidInput
-from service.grippers import resolve_gripper
+from service.errors import Conflict, InvalidInput, NotFound
+from service.grippers import gripper_detail, resolve_gripper
 from service.jsonin import limits_of
-from service.poses import BYTES_PER_POSE, MAX_POSES, evaluate, parse_poses
-from service.schemas import EvaluateOut, ExportOut, GrippersOut, SimulateOut, problem_responses
+from service.openapi import WRITE_SECURITY
+from service.poses import BYTES_PER_POSE, MAX_POSES, evaluate, parse_poses, parse_support_plane
+from service.schemas import EvaluateOut, ExportOut, GripperOut, GrippersOut, SimulateOut, problem_responses
 from service.simulate import simulate_poses
 
 router = APIRouter(route_class=CheckedRoute, tags=["robot"])
 
+ArchiveField = Annotated[UploadFile, File(description="a zip holding the hand's URDF and its meshes")]
+SpecField = Annotated[
+    UploadFile | str,
+    File(description="JSON: name, base_link, finger_joint, pad_links, open, closed, max_force? (API.md v3)"),
+]
 PosesField = Annotated[
     UploadFile | str | None,
     File(description="a JSON array of 4x4 gripper poses (rows) in the mesh frame: a form field or a file"),
 ]
 
 
-@router.get("/grippers", response_model=GrippersOut, summary="The gripper presets")
-def get_grippers() -> dict:
-    """The gripper presets with their geometry (gripper frame: z approach, x closing)."""
+@router.get("/grippers", response_model=GrippersOut, summary="The gripper presets and stored hands")
+def get_grippers(svc: Svc) -> dict:
+    """The presets and the hands stored with POST /grippers, with their geometry and kinematics
+    (gripper frame: origin at the mounting face, z approach, x closing)."""
+    stored = [g for name in svc.hands.names() if (g := svc.hands.gripper(name)) is not None]
     return {
         "default": DEFAULT_GRIPPER,
-        "grippers": [views.gripper_detail_view(g) for _, g in sorted(PRESETS.items())],
+        "grippers": [gripper_detail(g) for g in [*(g for _, g in sorted(PRESETS.items())), *stored]],
     }
+
+
+@router.get(
+    "/grippers/{name}",
+    response_model=GripperOut,
+    summary="One gripper: a preset or a stored hand",
+    responses=problem_responses(404),
+)
+def get_gripper_named(svc: Svc, name: str) -> dict:
+    """The preset or stored hand of that name, as GET /grippers shows it."""
+    gripper = PRESETS.get(name) or svc.hands.gripper(name)
+    if gripper is None:
+        raise NotFound(f"no gripper is named {name!r}; GET /grippers lists them")
+    return gripper_detail(gripper)
+
+
+@router.post(
+    "/grippers",
+    response_model=GripperOut,
+    status_code=201,
+    summary="Store a hand from its URDF",
+    responses=problem_responses(401, 409, 413, 422),
+    dependencies=[Depends(require_key)],
+    openapi_extra=WRITE_SECURITY,
+)
+def post_gripper(svc: Svc, archive: ArchiveField, spec: SpecField) -> dict:
+    """A user's hand: a zip of its URDF and meshes (`archive`) and the JSON naming its parts (`spec`:
+    name, base_link, finger_joint, pad_links [left, right], open, closed, max_force?); usable as
+    `gripper=<name>` everywhere once stored."""
+    data = read_file(svc, archive, "hand archive")
+    text = (
+        spec if isinstance(spec, str) else read_file(svc, spec, "hand description").decode("utf-8", "replace")
+    )
+    return gripper_detail(svc.hands.add(data, text, limits_of(svc.settings)))
+
+
+@router.delete(
+    "/grippers/{name}",
+    status_code=204,
+    summary="Delete a stored hand",
+    responses=problem_responses(401, 404, 409),
+    dependencies=[Depends(require_key)],
+    openapi_extra=WRITE_SECURITY,
+)
+def delete_gripper(svc: Svc, name: str) -> Response:
+    """Remove a stored hand (409 while stored grasps were planned for it; presets cannot be deleted)."""
+    if name in PRESETS:
+        raise Conflict(f"{name!r} is a preset; only hands stored with POST /grippers can be deleted")
+    svc.hands.delete(name)
+    return Response(status_code=204)
 
 
 @router.post(
@@ -62,6 +124,7 @@ def post_evaluate(
     gripper_width: WidthField = None,
     mu: MuField = DEFAULT_MU,
     file_format: FormatField = None,
+    support_plane: SupportPlaneField = None,
 ) -> dict:
     """Score given gripper poses on the mesh: contacts where the jaws close, collision, qualities, valid."""
     hand = resolve_gripper(gripper, gripper_width)
@@ -70,9 +133,10 @@ def post_evaluate(
     # A file is read no further than the longest text the poses' limit allows (refused past it).
     text = poses if isinstance(poses, str) else poses.file.read(MAX_POSES * BYTES_PER_POSE + 1)
     given = parse_poses(text, limits_of(svc.settings))
+    plane = parse_support_plane(support_plane, limits_of(svc.settings))
     _, loaded = load_upload(svc, mesh, file_format)
-    evaluation = evaluate(svc, loaded.mesh, given, gripper=hand, mu=mu)
-    return views.evaluation_view(evaluation, loaded.watertight)
+    evaluation = evaluate(svc, loaded.mesh, given, gripper=hand, mu=mu, plane=plane)
+    return views.with_opening(views.evaluation_view(evaluation, loaded.watertight), approach_width(hand))
 
 
 ExportFormat = Literal["json", "acronym", "graspnet", "moveit"]

@@ -260,3 +260,19 @@ class JobRow(Base):
     attempts: Mapped[int]
     created_at: Mapped[datetime] = mapped_column(sa.DateTime(timezone=True), server_default=sa.func.now())
     updated_at: Mapped[datetime] = mapped_column(sa.DateTime(timezone=True), server_default=sa.func.now())
+
+
+class HandRow(Base):
+    """A user's hand (POST /grippers): the zip of its URDF and meshes, and the JSON naming its parts.
+
+    spec    : name, base_link, finger_joint, pad_links, open, closed (, max_force, frame)
+    sha256  : of the archive and the spec together, so that a process can tell a cached model is current
+    """
+
+    __tablename__ = "hands"
+
+    name: Mapped[str] = mapped_column(sa.String(64), primary_key=True)
+    spec: Mapped[dict] = mapped_column(sa.JSON)
+    archive: Mapped[bytes] = mapped_column(sa.LargeBinary, deferred=True)
+    sha256: Mapped[str] = mapped_column(sa.String(64))
+    created_at: Mapped[datetime] = mapped_column(sa.DateTime(timezone=True), server_default=sa.func.now())

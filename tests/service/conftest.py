@@ -61,7 +61,16 @@ def empty_url(tmp_path: Path) -> Iterator[str]:
 def clean_database(database_url: str) -> str:
     engine = sa.create_engine(database_url)
     with engine.begin() as connection:
-        for table in ("outcomes", "grasp_tags", "part_tags", "grasp_blocks", "parts", "jobs", "objects"):
+        for table in (
+            "outcomes",
+            "grasp_tags",
+            "part_tags",
+            "grasp_blocks",
+            "parts",
+            "jobs",
+            "objects",
+            "hands",
+        ):
             connection.execute(sa.text(f"DELETE FROM {table}"))
     engine.dispose()
     return database_url

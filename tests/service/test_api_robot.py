@@ -60,7 +60,7 @@ def test_grippers_lists_both_presets_with_their_geometry(client) -> None:
 
 
 BAD_GRIPPERS = [
-    ("nope", "unknown gripper preset"),
+    ("nope", "unknown gripper"),
     ("{not json", "not valid JSON"),
     (json.dumps({"name": "x", "max_opening": 0.05}), "missing"),
     (json.dumps({**FRANKA.to_dict(), "max_opening": -1}), "max_opening must be positive"),

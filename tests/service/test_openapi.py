@@ -64,6 +64,8 @@ def test_writes_carry_the_bearer_scheme_for_swaggers_authorize(client) -> None:
         ("/parts/{part_id}/tags", "post"),
         ("/grasps/{grasp_id}/tags", "put"),
         ("/grasps/{grasp_id}/tags", "post"),
+        ("/grippers", "post"),
+        ("/grippers/{name}", "delete"),
     }
 
 
