@@ -15,6 +15,7 @@ Only this module imports httpx; `import gtp` does not.
 from __future__ import annotations
 
 import io
+import json
 import os
 import warnings
 from collections.abc import Iterator, Sequence
@@ -478,3 +479,22 @@ class Client:
         if exclude_object_ids:
             form["exclude_object_id"] = [int(i) for i in exclude_object_ids]
         return _transfer(self._call("POST", "/transfer", files=self._mesh(mesh, filename), data=form).json())
+
+    # ---- hands ----------------------------------------------------------------------------------------
+
+    def grippers(self) -> list[dict[str, Any]]:
+        """GET /grippers: the presets and the stored hands, each as the server describes it."""
+        return list(self._call("GET", "/grippers").json()["grippers"])
+
+    def add_gripper(self, archive: bytes | str | Path, spec: dict[str, Any]) -> dict[str, Any]:
+        """POST /grippers: store a hand from a zip of its URDF and meshes (bytes or a path) and the JSON
+        naming its parts (name, base_link, finger_joint, pad_links, open, closed, max_force?); it is then
+        usable as gripper=<name>."""
+        data = archive if isinstance(archive, bytes) else Path(archive).read_bytes()
+        files = {"archive": ("hand.zip", data, "application/zip")}
+        answer = self._call("POST", "/grippers", files=files, data={"spec": json.dumps(spec)})
+        return dict(answer.json())
+
+    def delete_gripper(self, name: str) -> None:
+        """DELETE /grippers/{name}: remove a stored hand (refused while stored grasps use it)."""
+        self._call("DELETE", f"/grippers/{name}")

@@ -108,6 +108,22 @@ def test_client_raises_the_servers_problem(server) -> None:
         assert format_.value.status == 415
 
 
+def test_client_stores_a_urdf_hand_and_plans_with_it(server) -> None:
+    from test_api_grippers import archive, spec
+
+    with Client(server, api_key="sekrit") as gtp:
+        stored = gtp.add_gripper(archive(), json.loads(spec()))
+        assert stored["name"] == "boxhand" and stored["max_opening"] == pytest.approx(0.08, abs=1e-6)
+        assert "boxhand" in {g["name"] for g in gtp.grippers()}
+        plan = gtp.grasps(sm.export(sm.box(), "stl"), n=8, gripper="boxhand", filename="box.stl")
+        assert plan.grasps and all(g.width <= 0.08 + 1e-6 for g in plan.grasps)
+        with pytest.raises(GtpError) as taken:
+            gtp.add_gripper(archive(), json.loads(spec()))
+        assert taken.value.status == 409
+        gtp.delete_gripper("boxhand")
+        assert "boxhand" not in {g["name"] for g in gtp.grippers()}
+
+
 def test_client_says_when_no_server_answers() -> None:
     with Client("http://127.0.0.1:9", timeout=2) as gtp, pytest.raises(GtpError) as error:
         gtp.health()
