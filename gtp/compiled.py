@@ -5,7 +5,7 @@ a process that answers requests should never compile: `prepare()` first compiles
 lacks in short-lived child processes (one module each, as many at once as there are cores), then loads
 every piece from the cache into this process. `python -m gtp.compiled` does the compiling alone: `make
 setup` runs it after installing, and the Docker image at build time, where the image's user could not
-write the cache beside the modules.
+write the cache beside the modules; it also builds the preset hands' sweep grids into their cache.
 """
 
 from __future__ import annotations
@@ -123,7 +123,18 @@ def prepare() -> None:
     warm_up()
 
 
+def build_preset_grids() -> None:
+    """Build the preset hands' sweep grids into their cache (gtp.sweep.grid_cache_dir), so that no
+    request waits seconds for one."""
+    from gtp.hand import preset_hand
+    from gtp.sweep import sweep_grid
+
+    for name in ("robotiq-2f85", "franka"):
+        sweep_grid(preset_hand(name))
+
+
 if __name__ == "__main__":
     compiled = compile_ahead()
     print(f"gtp: compiled {', '.join(compiled)}" if compiled else "gtp: every compiled piece is cached")
+    build_preset_grids()
     sys.exit(0)

@@ -18,14 +18,20 @@ contact is the centre of the face points that touch within CONTACT_BAND of it. P
 
 from __future__ import annotations
 
+import contextlib
 import functools
-from dataclasses import dataclass
+import hashlib
+import os
+import tempfile
+from dataclasses import dataclass, fields
+from pathlib import Path
 
 import numpy as np
 import trimesh
 from numba import njit
 from scipy import ndimage
 
+from gtp import hand as hand_module
 from gtp.hand import HandModel
 from gtp.rays import RayCaster, sample_surface
 
@@ -81,7 +87,88 @@ def _solid_points(mesh: trimesh.Trimesh) -> np.ndarray:
 
 @functools.cache
 def sweep_grid(hand: HandModel) -> SweepGrid:
-    """The hand's SweepGrid, built once per hand and process."""
+    """The hand's SweepGrid, once per hand and process: read from the grid cache (grid_cache_dir) when
+    this hand's grid was built before by this code, else built (seconds) and written there."""
+    path = _grid_path(hand)
+    if path is not None and path.is_file():
+        try:
+            return _read_grid(path)
+        except (OSError, ValueError, KeyError):
+            pass  # a damaged or foreign file: build again and replace it
+    grid = build_sweep_grid(hand)
+    if path is not None:
+        _write_grid(grid, path)
+    return grid
+
+
+def grid_cache_dir() -> Path | None:
+    """Where built sweep grids are kept: GTP_GRID_CACHE when set ('' keeps none), else beside gtp's
+    compiled modules when that folder can be written, else a folder in the temporary directory."""
+    setting = os.environ.get("GTP_GRID_CACHE")
+    if setting is not None:
+        return Path(setting) if setting else None
+    beside = Path(__file__).resolve().parent / "__pycache__"
+    try:
+        beside.mkdir(exist_ok=True)
+        if os.access(beside, os.W_OK):
+            return beside
+    except OSError:
+        pass
+    return Path(tempfile.gettempdir()) / "gtp-grids"
+
+
+def _grid_path(hand: HandModel) -> Path | None:
+    """The cache file of this hand's grid: named by a digest of the hand's geometry and kinematics, the
+    grid's settings and the source of the code that builds it (so a change to either builds anew)."""
+    folder = grid_cache_dir()
+    if folder is None:
+        return None
+    digest = hashlib.sha256()
+    for source in (__file__, hand_module.__file__):
+        digest.update(Path(source).read_bytes())
+    digest.update(np.array([PITCH, hand.q_open, hand.q_closed], dtype=np.float64).tobytes())
+    digest.update(np.ascontiguousarray(hand.frame, dtype=np.float64).tobytes())
+    digest.update(repr((hand.base_link, hand.finger_joint, hand.pads, sorted(hand.side.items()))).encode())
+    for joint in hand.joints:
+        digest.update(repr((joint.name, joint.kind, joint.parent, joint.child, joint.multiplier)).encode())
+        digest.update(np.concatenate((joint.origin.ravel(), joint.axis, [joint.offset])).tobytes())
+    for name in sorted(hand.links):
+        mesh = hand.links[name]
+        digest.update(name.encode())
+        digest.update(np.ascontiguousarray(mesh.vertices, dtype=np.float64).tobytes())
+        digest.update(np.ascontiguousarray(mesh.faces, dtype=np.int64).tobytes())
+    return folder / f"sweep-grid-{digest.hexdigest()[:24]}.npz"
+
+
+def _write_grid(grid: SweepGrid, path: Path) -> None:
+    """Write the grid (atomically: a reader never sees half a file); a folder that cannot be written is
+    left alone (the grid is then built again by the next process)."""
+    counts = np.array([[len(h) for h in group] for group in grid.hulls], dtype=np.int64)
+    hulls = np.concatenate([h for group in grid.hulls for h in group]).reshape(-1, 3)
+    arrays = {f.name: getattr(grid, f.name) for f in fields(SweepGrid) if f.name != "hulls"}
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=path.parent, suffix=".tmp", delete=False) as handle:
+            np.savez(handle, hull_counts=counts, hull_points=hulls, **arrays)
+        os.replace(handle.name, path)
+    except OSError:
+        with contextlib.suppress(OSError, UnboundLocalError):
+            os.unlink(handle.name)
+
+
+def _read_grid(path: Path) -> SweepGrid:
+    with np.load(path, allow_pickle=False) as data:
+        values = {f.name: data[f.name] for f in fields(SweepGrid) if f.name != "hulls"}
+        counts, points = data["hull_counts"], data["hull_points"]
+    ends = np.cumsum(counts.ravel())
+    pieces = np.split(points, ends[:-1])
+    hulls = [pieces[g * counts.shape[1] : (g + 1) * counts.shape[1]] for g in range(counts.shape[0])]
+    values["radius"] = float(values["radius"])
+    return SweepGrid(hulls=hulls, **values)
+
+
+def build_sweep_grid(hand: HandModel) -> SweepGrid:
+    """The hand's SweepGrid built from its links (seconds: sweep_grid keeps it)."""
     qs = hand.sweep_samples(hand.q_open, hand.q_closed)
     group_of = {}
     for name in hand.links:
