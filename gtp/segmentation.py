@@ -19,7 +19,7 @@ from gtp import tol
 from gtp.budget import check_budget
 from gtp.fitting import FitResult, fit_superquadrics
 from gtp.superquadric import Superquadric
-from gtp.surface import SurfaceFrame, frame_of, local_sample, settle_eigenvectors
+from gtp.surface import SurfaceFrame, canonical_triangles, frame_of, local_sample, settle_eigenvectors
 
 # The stream the fits' subsamples are drawn from: fixed, so that the cut depends on the surface alone.
 DRAWS_SEED = 0
@@ -342,8 +342,9 @@ def segment_mesh(
     del seed
     params = params or SegmentParams()
     triangles = np.asarray(mesh.vertices, dtype=np.float64)[np.asarray(mesh.faces, dtype=np.int64)]
-    frame = frame_of(triangles)
-    local = local_sample(triangles, params.n_samples, frame)
+    canonical = canonical_triangles(triangles)  # the frame and the sample add up in one order
+    frame = frame_of(canonical)
+    local = local_sample(canonical, params.n_samples, frame)
     points = frame.to_world(local)
     rng = np.random.default_rng(DRAWS_SEED)
     point_labels, fits, n_leaves, merges = segment_points(local, params=params, rng=rng, diag=frame.diagonal)

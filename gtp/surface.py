@@ -120,8 +120,27 @@ def surface_frame(mesh: trimesh.Trimesh) -> SurfaceFrame:
 
 
 def _triangles(mesh: trimesh.Trimesh) -> np.ndarray:
-    """(f, 3, 3) float the mesh's triangles, from its vertices and faces alone (no cached property)."""
-    return np.asarray(mesh.vertices, dtype=np.float64)[np.asarray(mesh.faces, dtype=np.int64)]
+    """(f, 3, 3) float the mesh's triangles in canonical order (canonical_triangles), from its vertices and
+    faces alone (no cached property)."""
+    vertices = np.asarray(mesh.vertices, dtype=np.float64)
+    return canonical_triangles(vertices[np.asarray(mesh.faces, dtype=np.int64)])
+
+
+def canonical_triangles(triangles: np.ndarray) -> np.ndarray:
+    """(f, 3, 3) the same triangles in an order set by their coordinates alone: each one's corners turned
+    (keeping its orientation) to start at its lexicographically smallest corner, the triangles then sorted
+    by their nine coordinates. Every sum over the surface then adds in the same order, to the same bits,
+    whatever order the faces and vertices came in."""
+    tri = np.asarray(triangles, dtype=np.float64).reshape(-1, 3, 3)
+    if len(tri) == 0:
+        return tri
+    corners = tri.reshape(-1, 3)
+    rank = np.empty(len(corners), dtype=np.int64)
+    rank[np.lexsort((corners[:, 2], corners[:, 1], corners[:, 0]))] = np.arange(len(corners))
+    start = np.argmin(rank.reshape(-1, 3), axis=1)
+    turned = np.take_along_axis(tri, ((start[:, None] + np.arange(3)) % 3)[:, :, None], axis=1)
+    flat = turned.reshape(-1, 9)
+    return turned[np.lexsort(flat.T[::-1])]
 
 
 def _areas(triangles: np.ndarray) -> np.ndarray:

@@ -163,3 +163,17 @@ def _fit_drawn_without_reuse(self, drawn):
     import gtp.segmentation as segmentation
 
     return segmentation.fit_superquadrics([self.points[members] for members in drawn], retry_poor=False)
+
+
+@pytest.mark.parametrize("name", ["bottle", "ring torus", "ring band"])
+def test_faces_and_vertices_in_another_order_give_the_very_same_parts(catalog, name):
+    """Objects whose cut is close to a tie (a torus, a band of twelve arcs, a bottle) are cut the same
+    way, to the bit, whatever the order of the file's faces and vertices."""
+    mesh = catalog[name].mesh
+    original = segment_mesh(mesh)
+    _, shuffled, parent = _copies(mesh)[0]
+    seg = segment_mesh(shuffled)
+    assert len(seg.parts) == len(original.parts)
+    assert score_segmentation(seg.face_labels, original.face_labels[parent])[0] == 1.0
+    for a, b in zip(seg.parts, original.parts, strict=True):
+        np.testing.assert_array_equal(a.superquadric.scale, b.superquadric.scale)
