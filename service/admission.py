@@ -7,6 +7,9 @@ Heavy requests are the ones that load a mesh and segment, plan or transfer (POST
   GTP_REQUEST_TIMEOUT_S around the request and cancels that budget if the client disconnects.
 - `Admission.slot()` (a route dependency) waits for one of GTP_WORKERS slots, at most until the
   budget runs out, and holds it while the route computes in its worker thread.
+- When the last heavy request in flight ends, `HeavyRequests` asks the C library to hand the heap's
+  free pages back to the system (glibc's malloc_trim; nothing elsewhere): the large arrays of a big
+  or refused upload are freed into the heap, which otherwise keeps them resident.
 The budget is a context variable, so it follows the request into the thread that computes it;
 geometry loops call gtp.budget.check_budget() and stop at the next check once it is spent.
 """
@@ -15,10 +18,12 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import ctypes
 import logging
 import re
+import sys
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
@@ -130,13 +135,30 @@ class _DisconnectWatch:
             self._listener.cancel()
 
 
+def heap_trimmer() -> Callable[[], object] | None:
+    """glibc's malloc_trim(0), which returns every whole free page of the heaps to the system; None on
+    other platforms and C libraries (musl, macOS, Windows), where there is nothing to call."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        trim = ctypes.CDLL("libc.so.6").malloc_trim
+    except (OSError, AttributeError):
+        return None
+    trim.argtypes = [ctypes.c_size_t]
+    trim.restype = ctypes.c_int
+    return lambda: trim(0)
+
+
 class HeavyRequests:
-    """ASGI middleware: early 503 when the queue is full, and a cancellable time budget per heavy request."""
+    """ASGI middleware: early 503 when the queue is full, a cancellable time budget per heavy request,
+    and the heap trimmed once no heavy request is in flight."""
 
     def __init__(self, app: ASGIApp, admission: Admission, timeout_s: float) -> None:
         self.app = app
         self.admission = admission
         self.timeout_s = timeout_s
+        self.trim_heap = heap_trimmer()
+        self._in_flight = 0  # heavy requests inside the app; touched only on the event loop
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if not is_heavy(scope):
@@ -146,12 +168,19 @@ class HeavyRequests:
             error = self.admission.busy("every worker is busy and the queue is full")
             await send_problem(error, scope, receive, send)
             return
-        with open_budget(self.timeout_s) as budget:
-            watch = _DisconnectWatch(receive, budget)
-            try:
-                await self.app(scope, watch.receive, send)
-            finally:
-                watch.stop()
+        self._in_flight += 1
+        try:
+            with open_budget(self.timeout_s) as budget:
+                watch = _DisconnectWatch(receive, budget)
+                try:
+                    await self.app(scope, watch.receive, send)
+                finally:
+                    watch.stop()
+        finally:
+            self._in_flight -= 1
+            if self._in_flight == 0 and self.trim_heap is not None:
+                # Off the event loop: trimming a heap with a few hundred MB of holes takes ~70 ms.
+                asyncio.get_running_loop().run_in_executor(None, self.trim_heap)
 
 
 class SingleFlight:

@@ -13,6 +13,7 @@ import sqlalchemy as sa
 from hostile_inputs import box, export, soup
 from sample_meshes import capsule
 
+from service.admission import Admission, HeavyRequests, heap_trimmer
 from service.api import create_app
 from service.settings import Settings
 
@@ -295,3 +296,39 @@ def test_protect_all_puts_the_compute_endpoints_behind_the_key(make_client, caps
     assert locked.get("/health").status_code == 200 and locked.get("/parts").status_code == 200
     open_compute = make_client(api_key="s3cret")  # protect=writes, the default
     assert post(open_compute, "/segment", capsule_stl).status_code == 200
+
+
+# ---- memory after a heavy request ---------------------------------------------------------------
+def _rss() -> int:
+    import psutil
+
+    return int(psutil.Process().memory_info().rss)
+
+
+@pytest.mark.skipif(heap_trimmer() is None, reason="returning the heap's free pages needs glibc")
+def test_memory_a_heavy_request_freed_goes_back_to_the_system_when_it_ends() -> None:
+    # 200 MB in 64 KB pieces (below glibc's mmap threshold, so in the heap); every 16th outlives the
+    # request, so the freed ones are holes in the heap, which stay resident unless the heap is trimmed.
+    keep: list[bytes] = []
+    rss: dict[str, int] = {}
+
+    async def compute(scope, receive, send) -> None:
+        rss["before"] = _rss()
+        pieces = [bytes([i % 251]) * (64 * 1024) for i in range(3200)]
+        keep.extend(pieces[::16])
+        rss["peak"] = _rss()
+        del pieces
+        await send({"type": "http.response.start", "status": 200, "headers": []})
+        await send({"type": "http.response.body", "body": b"{}"})
+
+    async def receive() -> dict:
+        return {"type": "http.request", "body": b"", "more_body": False}
+
+    async def send(message: dict) -> None:
+        pass
+
+    scope = {"type": "http", "method": "POST", "path": "/grasps", "query_string": b"", "headers": []}
+    asyncio.run(HeavyRequests(compute, Admission(1, 0), timeout_s=30)(scope, receive, send))
+    after = _rss()
+    assert rss["peak"] - rss["before"] > 150 * 2**20, rss
+    assert after - rss["before"] < 50 * 2**20, (rss, after)
