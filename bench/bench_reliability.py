@@ -5,7 +5,8 @@ Sections (all by default, or pick with --only):
            block of grasps per part); SQLite, and GTP_DATABASE_URL if set
   hostile  every case of tests/service/hostile_inputs.py against a real `gtp serve`: status, seconds,
            peak RSS growth of the server (and of it with its helper processes) during each request, and
-           its RSS after the answer against its resting RSS
+           its RSS after the answer against its warm rest (the RSS after one ordinary POST /grasps);
+           the rest after one GET /health, the warm rest and the RSS after the last case
   load     12 concurrent POST /transfer of a ~160k-face capsule against a real `gtp serve` holding the
            demo catalog: statuses (200 or 503 expected, never 500 or a hang), latencies, peak server RSS
 
@@ -140,6 +141,28 @@ def start_server(folder: str, **settings: str):  # -> serve_process.ServeProcess
     return ServeProcess(env, Path(folder) / "serve.log")
 
 
+WARM_UP = "POST /grasps of a 12-face box (n=8)"
+
+
+def warm_up(client) -> int | str:  # client: httpx.Client
+    """One ordinary request before the cases: it loads what any server that has answered real work
+    holds (the hand's sweep grid, compiled geometry, the query-mesh cache), so that the warm rest it
+    leaves is what the cases' memory is measured against."""
+    import httpx
+    from hostile_inputs import box, export
+
+    data = export(box(), "stl")
+    for _ in range(3):  # a loaded machine can run the first request past its budget: 503, try again
+        try:
+            response = client.post("/grasps", files={"mesh": ("box.stl", data)}, data={"n": "8"})
+        except httpx.HTTPError as error:
+            return type(error).__name__
+        if response.status_code != 503:
+            break
+        print(f"warm-up answered 503: {response.json().get('detail', '')[:200]}")
+    return response.status_code
+
+
 def bench_hostile(folder: str, timeout_s: float, only: str = "") -> None:
     """Every hostile case against a real server (GTP_REQUEST_TIMEOUT_S=timeout_s): status, seconds, peak
     RSS growth of the server process and of it with its helper processes, and RSS once it answered."""
@@ -155,6 +178,9 @@ def bench_hostile(folder: str, timeout_s: float, only: str = "") -> None:
             client.get("/health")
             time.sleep(1.0)
             rest, rest_tree = rss.now()
+            warm_status = warm_up(client)
+            time.sleep(1.0)
+            warm, warm_tree = rss.now()
             for case in hostile_cases():
                 if only and only not in case.name:
                     continue
@@ -179,7 +205,7 @@ def bench_hostile(folder: str, timeout_s: float, only: str = "") -> None:
                 if seconds > timeout_s + 5:
                     late.append(f"{case.name}: {seconds:.1f} s")
                 rows.append([case.name[:48], str(status), f"{seconds:.2f}", f"{growth / MB:.0f}",
-                             f"{growth_tree / MB:.0f}", f"{(after - rest) / MB:+.0f}"])  # fmt: skip
+                             f"{growth_tree / MB:.0f}", f"{(after - warm) / MB:+.0f}"])  # fmt: skip
             time.sleep(2.0)
             end, end_tree = rss.now()
             alive = client.get("/health").status_code == 200
@@ -194,11 +220,18 @@ def bench_hostile(folder: str, timeout_s: float, only: str = "") -> None:
         f"processes {worst_tree / MB:.0f} MB"
     )
     print(
-        f"RSS at rest before the cases: server {rest / MB:.0f} MB (with helpers {rest_tree / MB:.0f} MB); "
-        f"2 s after the last: server {end / MB:.0f} MB (with helpers {end_tree / MB:.0f} MB); alive: {alive}"
+        f"RSS at rest before the cases: server {rest / MB:.0f} MB (with helpers {rest_tree / MB:.0f} MB) "
+        f"after one GET /health; warm rest {warm / MB:.0f} MB (with helpers {warm_tree / MB:.0f} MB) after "
+        f"one {WARM_UP} ({warm_status}), {(warm - rest) / MB:+.0f} MB of caches; 2 s after the last: "
+        f"server {end / MB:.0f} MB (with helpers {end_tree / MB:.0f} MB); alive: {alive}"
+    )
+    print(
+        f"RSS 2 s after the last case against rest: {(end - rest) / MB:+.0f} MB, against warm rest "
+        f"{(end - warm) / MB:+.0f} MB (with helpers {(end_tree - rest_tree) / MB:+.0f} MB and "
+        f"{(end_tree - warm_tree) / MB:+.0f} MB)"
     )
     rows.sort(key=lambda r: -max(float(r[3]), float(r[4]), float(r[2]) * 10))
-    head = ["case (the 20 heaviest)", "status", "s", "growth MB", "w/ helpers MB", "after vs rest MB"]
+    head = ["case (the 20 heaviest)", "status", "s", "growth MB", "w/ helpers MB", "after vs warm rest MB"]
     table(rows[:20], head)
 
 
