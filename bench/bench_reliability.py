@@ -11,7 +11,7 @@ Sections (all by default, or pick with --only):
            demo catalog: statuses (200 or 503 expected, never 500 or a hang), latencies, peak server RSS
 
     .venv/bin/python bench/bench_reliability.py [--only lock,hostile,load] [--clients 12] [--faces 160000]
-        [--hostile-timeout 20] [--cases NAME]
+        [--hostile-timeout 20] [--cases NAME] [--rounds 1]
 """
 
 from __future__ import annotations
@@ -163,9 +163,11 @@ def warm_up(client) -> int | str:  # client: httpx.Client
     return response.status_code
 
 
-def bench_hostile(folder: str, timeout_s: float, only: str = "") -> None:
+def bench_hostile(folder: str, timeout_s: float, only: str = "", rounds: int = 1) -> None:
     """Every hostile case against a real server (GTP_REQUEST_TIMEOUT_S=timeout_s): status, seconds, peak
-    RSS growth of the server process and of it with its helper processes, and RSS once it answered."""
+    RSS growth of the server process and of it with its helper processes, and RSS once it answered.
+    With rounds > 1 the cases run again on the same server (the table shows the first round; the
+    statuses, times and peaks count every round) and the RSS 2 s after each round is printed."""
     import httpx
     from hostile_inputs import hostile_cases
 
@@ -181,38 +183,43 @@ def bench_hostile(folder: str, timeout_s: float, only: str = "") -> None:
             warm_status = warm_up(client)
             time.sleep(1.0)
             warm, warm_tree = rss.now()
-            for case in hostile_cases():
-                if only and only not in case.name:
-                    continue
-                before, before_tree = rss.reset()
-                start = time.perf_counter()
-                try:
-                    response = client.request(case.method, case.path, **case.request_kwargs())
-                    status: int | str = response.status_code
-                    problem = response.headers.get("content-type", "").startswith("application/problem+json")
-                except httpx.HTTPError as error:
-                    status, problem = type(error).__name__, False
-                seconds = time.perf_counter() - start
-                time.sleep(0.05)  # let the poller see the end of the request
-                growth, growth_tree = max(0, rss.peak - before), max(0, rss.peak_tree - before_tree)
-                worst, worst_tree = max(worst, growth), max(worst_tree, growth_tree)
-                after = rss.now()[0]
-                ok = isinstance(status, int) and (
-                    status in (200, 201) or ((400 <= status < 500 or status == 503) and problem)
-                )
-                if not ok:
-                    bad.append(f"{case.name}: {status}")
-                if seconds > timeout_s + 5:
-                    late.append(f"{case.name}: {seconds:.1f} s")
-                rows.append([case.name[:48], str(status), f"{seconds:.2f}", f"{growth / MB:.0f}",
-                             f"{growth_tree / MB:.0f}", f"{(after - warm) / MB:+.0f}"])  # fmt: skip
-            time.sleep(2.0)
-            end, end_tree = rss.now()
+            ends = []
+            for round_ in range(rounds):
+                for case in hostile_cases():
+                    if only and only not in case.name:
+                        continue
+                    before, before_tree = rss.reset()
+                    start = time.perf_counter()
+                    try:
+                        response = client.request(case.method, case.path, **case.request_kwargs())
+                        status: int | str = response.status_code
+                        kind = response.headers.get("content-type", "")
+                        problem = kind.startswith("application/problem+json")
+                    except httpx.HTTPError as error:
+                        status, problem = type(error).__name__, False
+                    seconds = time.perf_counter() - start
+                    time.sleep(0.05)  # let the poller see the end of the request
+                    growth, growth_tree = max(0, rss.peak - before), max(0, rss.peak_tree - before_tree)
+                    worst, worst_tree = max(worst, growth), max(worst_tree, growth_tree)
+                    after = rss.now()[0]
+                    ok = isinstance(status, int) and (
+                        status in (200, 201) or ((400 <= status < 500 or status == 503) and problem)
+                    )
+                    if not ok:
+                        bad.append(f"{case.name}: {status}")
+                    if seconds > timeout_s + 5:
+                        late.append(f"{case.name}: {seconds:.1f} s")
+                    if round_ == 0:
+                        rows.append([case.name[:48], str(status), f"{seconds:.2f}", f"{growth / MB:.0f}",
+                                     f"{growth_tree / MB:.0f}", f"{(after - warm) / MB:+.0f}"])  # fmt: skip
+                time.sleep(2.0)
+                ends.append(rss.now())
+            end, end_tree = ends[-1]
             alive = client.get("/health").status_code == 200
     finally:
         rss.stop()
         server.stop()
-    print(f"hostile cases: {len(rows)} (GTP_REQUEST_TIMEOUT_S={timeout_s:g})")
+    print(f"hostile cases: {len(rows)} x {rounds} round(s) (GTP_REQUEST_TIMEOUT_S={timeout_s:g})")
     print(f"answers >= 500 other than 503, or not a problem+json 4xx: {bad or 'none'}")
     print(f"answers later than the budget + 5 s: {late or 'none'}")
     print(
@@ -230,6 +237,9 @@ def bench_hostile(folder: str, timeout_s: float, only: str = "") -> None:
         f"{(end - warm) / MB:+.0f} MB (with helpers {(end_tree - rest_tree) / MB:+.0f} MB and "
         f"{(end_tree - warm_tree) / MB:+.0f} MB)"
     )
+    if rounds > 1:
+        after_rounds = ", ".join(f"{(own - warm) / MB:+.0f}" for own, _ in ends)
+        print(f"RSS 2 s after each round against warm rest: {after_rounds} MB")
     rows.sort(key=lambda r: -max(float(r[3]), float(r[4]), float(r[2]) * 10))
     head = ["case (the 20 heaviest)", "status", "s", "growth MB", "w/ helpers MB", "after vs warm rest MB"]
     table(rows[:20], head)
@@ -313,6 +323,7 @@ def main() -> int:
         "--hostile-timeout", type=float, default=20.0, help="its budget for the hostile cases"
     )
     parser.add_argument("--cases", default="", help="only the hostile cases whose name contains this")
+    parser.add_argument("--rounds", type=int, default=1, help="run the hostile cases this many times over")
     args = parser.parse_args()
     sections = set(args.only.split(","))
     header("reliability")
@@ -323,7 +334,7 @@ def main() -> int:
                 rows += bench_lock(os.environ["GTP_DATABASE_URL"])
             table(rows, ["database", "grasp insert", "grasps", "write lock ms", "ms per grasp"])
         if "hostile" in sections:
-            bench_hostile(folder, args.hostile_timeout, args.cases)
+            bench_hostile(folder, args.hostile_timeout, args.cases, args.rounds)
         if "load" in sections:
             bench_load(folder, args.clients, args.faces, args.timeout)
     print(load_line("load at end"))
