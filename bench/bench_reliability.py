@@ -5,12 +5,13 @@ Sections (all by default, or pick with --only):
            block of grasps per part); SQLite, and GTP_DATABASE_URL if set
   hostile  every case of tests/service/hostile_inputs.py against a real `gtp serve`: status, seconds,
            peak RSS growth of the server (and of it with its helper processes) during each request, and
-           its RSS after the answer against its resting RSS
+           its RSS after the answer against its warm rest (the RSS after one ordinary POST /grasps);
+           the rest after one GET /health, the warm rest and the RSS after the last case
   load     12 concurrent POST /transfer of a ~160k-face capsule against a real `gtp serve` holding the
            demo catalog: statuses (200 or 503 expected, never 500 or a hang), latencies, peak server RSS
 
     .venv/bin/python bench/bench_reliability.py [--only lock,hostile,load] [--clients 12] [--faces 160000]
-        [--hostile-timeout 20] [--cases NAME]
+        [--hostile-timeout 20] [--cases NAME] [--rounds 1]
 """
 
 from __future__ import annotations
@@ -140,9 +141,33 @@ def start_server(folder: str, **settings: str):  # -> serve_process.ServeProcess
     return ServeProcess(env, Path(folder) / "serve.log")
 
 
-def bench_hostile(folder: str, timeout_s: float, only: str = "") -> None:
+WARM_UP = "POST /grasps of a 12-face box (n=8)"
+
+
+def warm_up(client) -> int | str:  # client: httpx.Client
+    """One ordinary request before the cases: it loads what any server that has answered real work
+    holds (the hand's sweep grid, compiled geometry, the query-mesh cache), so that the warm rest it
+    leaves is what the cases' memory is measured against."""
+    import httpx
+    from hostile_inputs import box, export
+
+    data = export(box(), "stl")
+    for _ in range(3):  # a loaded machine can run the first request past its budget: 503, try again
+        try:
+            response = client.post("/grasps", files={"mesh": ("box.stl", data)}, data={"n": "8"})
+        except httpx.HTTPError as error:
+            return type(error).__name__
+        if response.status_code != 503:
+            break
+        print(f"warm-up answered 503: {response.json().get('detail', '')[:200]}")
+    return response.status_code
+
+
+def bench_hostile(folder: str, timeout_s: float, only: str = "", rounds: int = 1) -> None:
     """Every hostile case against a real server (GTP_REQUEST_TIMEOUT_S=timeout_s): status, seconds, peak
-    RSS growth of the server process and of it with its helper processes, and RSS once it answered."""
+    RSS growth of the server process and of it with its helper processes, and RSS once it answered.
+    With rounds > 1 the cases run again on the same server (the table shows the first round; the
+    statuses, times and peaks count every round) and the RSS 2 s after each round is printed."""
     import httpx
     from hostile_inputs import hostile_cases
 
@@ -155,38 +180,46 @@ def bench_hostile(folder: str, timeout_s: float, only: str = "") -> None:
             client.get("/health")
             time.sleep(1.0)
             rest, rest_tree = rss.now()
-            for case in hostile_cases():
-                if only and only not in case.name:
-                    continue
-                before, before_tree = rss.reset()
-                start = time.perf_counter()
-                try:
-                    response = client.request(case.method, case.path, **case.request_kwargs())
-                    status: int | str = response.status_code
-                    problem = response.headers.get("content-type", "").startswith("application/problem+json")
-                except httpx.HTTPError as error:
-                    status, problem = type(error).__name__, False
-                seconds = time.perf_counter() - start
-                time.sleep(0.05)  # let the poller see the end of the request
-                growth, growth_tree = max(0, rss.peak - before), max(0, rss.peak_tree - before_tree)
-                worst, worst_tree = max(worst, growth), max(worst_tree, growth_tree)
-                after = rss.now()[0]
-                ok = isinstance(status, int) and (
-                    status in (200, 201) or ((400 <= status < 500 or status == 503) and problem)
-                )
-                if not ok:
-                    bad.append(f"{case.name}: {status}")
-                if seconds > timeout_s + 5:
-                    late.append(f"{case.name}: {seconds:.1f} s")
-                rows.append([case.name[:48], str(status), f"{seconds:.2f}", f"{growth / MB:.0f}",
-                             f"{growth_tree / MB:.0f}", f"{(after - rest) / MB:+.0f}"])  # fmt: skip
-            time.sleep(2.0)
-            end, end_tree = rss.now()
+            warm_status = warm_up(client)
+            time.sleep(1.0)
+            warm, warm_tree = rss.now()
+            ends = []
+            for round_ in range(rounds):
+                for case in hostile_cases():
+                    if only and only not in case.name:
+                        continue
+                    before, before_tree = rss.reset()
+                    start = time.perf_counter()
+                    try:
+                        response = client.request(case.method, case.path, **case.request_kwargs())
+                        status: int | str = response.status_code
+                        kind = response.headers.get("content-type", "")
+                        problem = kind.startswith("application/problem+json")
+                    except httpx.HTTPError as error:
+                        status, problem = type(error).__name__, False
+                    seconds = time.perf_counter() - start
+                    time.sleep(0.05)  # let the poller see the end of the request
+                    growth, growth_tree = max(0, rss.peak - before), max(0, rss.peak_tree - before_tree)
+                    worst, worst_tree = max(worst, growth), max(worst_tree, growth_tree)
+                    after = rss.now()[0]
+                    ok = isinstance(status, int) and (
+                        status in (200, 201) or ((400 <= status < 500 or status == 503) and problem)
+                    )
+                    if not ok:
+                        bad.append(f"{case.name}: {status}")
+                    if seconds > timeout_s + 5:
+                        late.append(f"{case.name}: {seconds:.1f} s")
+                    if round_ == 0:
+                        rows.append([case.name[:48], str(status), f"{seconds:.2f}", f"{growth / MB:.0f}",
+                                     f"{growth_tree / MB:.0f}", f"{(after - warm) / MB:+.0f}"])  # fmt: skip
+                time.sleep(2.0)
+                ends.append(rss.now())
+            end, end_tree = ends[-1]
             alive = client.get("/health").status_code == 200
     finally:
         rss.stop()
         server.stop()
-    print(f"hostile cases: {len(rows)} (GTP_REQUEST_TIMEOUT_S={timeout_s:g})")
+    print(f"hostile cases: {len(rows)} x {rounds} round(s) (GTP_REQUEST_TIMEOUT_S={timeout_s:g})")
     print(f"answers >= 500 other than 503, or not a problem+json 4xx: {bad or 'none'}")
     print(f"answers later than the budget + 5 s: {late or 'none'}")
     print(
@@ -194,11 +227,21 @@ def bench_hostile(folder: str, timeout_s: float, only: str = "") -> None:
         f"processes {worst_tree / MB:.0f} MB"
     )
     print(
-        f"RSS at rest before the cases: server {rest / MB:.0f} MB (with helpers {rest_tree / MB:.0f} MB); "
-        f"2 s after the last: server {end / MB:.0f} MB (with helpers {end_tree / MB:.0f} MB); alive: {alive}"
+        f"RSS at rest before the cases: server {rest / MB:.0f} MB (with helpers {rest_tree / MB:.0f} MB) "
+        f"after one GET /health; warm rest {warm / MB:.0f} MB (with helpers {warm_tree / MB:.0f} MB) after "
+        f"one {WARM_UP} ({warm_status}), {(warm - rest) / MB:+.0f} MB of caches; 2 s after the last: "
+        f"server {end / MB:.0f} MB (with helpers {end_tree / MB:.0f} MB); alive: {alive}"
     )
+    print(
+        f"RSS 2 s after the last case against rest: {(end - rest) / MB:+.0f} MB, against warm rest "
+        f"{(end - warm) / MB:+.0f} MB (with helpers {(end_tree - rest_tree) / MB:+.0f} MB and "
+        f"{(end_tree - warm_tree) / MB:+.0f} MB)"
+    )
+    if rounds > 1:
+        after_rounds = ", ".join(f"{(own - warm) / MB:+.0f}" for own, _ in ends)
+        print(f"RSS 2 s after each round against warm rest: {after_rounds} MB")
     rows.sort(key=lambda r: -max(float(r[3]), float(r[4]), float(r[2]) * 10))
-    head = ["case (the 20 heaviest)", "status", "s", "growth MB", "w/ helpers MB", "after vs rest MB"]
+    head = ["case (the 20 heaviest)", "status", "s", "growth MB", "w/ helpers MB", "after vs warm rest MB"]
     table(rows[:20], head)
 
 
@@ -280,6 +323,7 @@ def main() -> int:
         "--hostile-timeout", type=float, default=20.0, help="its budget for the hostile cases"
     )
     parser.add_argument("--cases", default="", help="only the hostile cases whose name contains this")
+    parser.add_argument("--rounds", type=int, default=1, help="run the hostile cases this many times over")
     args = parser.parse_args()
     sections = set(args.only.split(","))
     header("reliability")
@@ -290,7 +334,7 @@ def main() -> int:
                 rows += bench_lock(os.environ["GTP_DATABASE_URL"])
             table(rows, ["database", "grasp insert", "grasps", "write lock ms", "ms per grasp"])
         if "hostile" in sections:
-            bench_hostile(folder, args.hostile_timeout, args.cases)
+            bench_hostile(folder, args.hostile_timeout, args.cases, args.rounds)
         if "load" in sections:
             bench_load(folder, args.clients, args.faces, args.timeout)
     print(load_line("load at end"))
