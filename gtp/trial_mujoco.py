@@ -99,6 +99,9 @@ class MujocoTrial:
                            as far as the fingers push it instead of being kicked off by the first finger
                            to touch and floating away; None closes on a free-floating object
     pose_noise_m, pose_noise_deg, pose_noise_pivot : execution noise as in gtp.simulation.ShakeTest
+    multiccd             : MuJoCo's multi-point contacts between convex shapes (a flat pad on a flat face
+                           touches at several points, whose friction resists turning); off, each pair of
+                           shapes touches at one point and only patch_radius resists turning
     """
 
     time_step: float = 0.002
@@ -121,6 +124,7 @@ class MujocoTrial:
     pose_noise_m: float = 0.0
     pose_noise_deg: float = 0.0
     pose_noise_pivot: float = 0.0
+    multiccd: bool = True
 
     def __post_init__(self) -> None:
         positive = ["time_step", "close_speed", "close_timeout", "lift_time", "shake_frequency", "density"]
@@ -235,7 +239,7 @@ def world_xml(hand: HandModel, hulls: list[np.ndarray], mass: float, com: np.nda
     return f"""<mujoco model="gtp_trial">
 <compiler angle="radian" autolimits="true" boundmass="1e-6" boundinertia="1e-10"/>
 <option timestep="{trial.time_step:.6g}" integrator="implicitfast" cone="elliptic" impratio="10"
-        gravity="0 0 0"><flag multiccd="enable"/></option>
+        gravity="0 0 0"><flag multiccd="{"enable" if trial.multiccd else "disable"}"/></option>
 <default>
   <geom contype="1" conaffinity="1" condim="4" solref="{solref}" solimp="0.95 0.99 0.001"/>
   <default class="pad"><geom friction="1 0.005 0.0001" density="0"/></default>

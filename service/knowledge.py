@@ -15,11 +15,15 @@ import h5py
 import numpy as np
 import trimesh
 from sqlalchemy.exc import IntegrityError
+from trimesh.collision import CollisionManager
 
-from gtp.grasps import DEFAULT_MU, Grasps, assign_grasps
+from gtp.grasps import DEFAULT_MU, Grasps
+from gtp.hand import approach_q, hand_of
 from gtp.jsonlimits import JsonLimits, JsonRefused, loads_bounded
 from gtp.knowledge import success_estimate
+from gtp.rays import RayCaster
 from gtp.robot_grasps import evaluate_poses, rigid_poses
+from gtp.sweep import close_pads
 from service.errors import Conflict, InvalidInput, NotFound
 from service.grippers import MAX_GRIPPER_JSON_BYTES, gripper_label, resolve_gripper
 from service.jsonin import limits_of, parse_json
@@ -356,27 +360,85 @@ def _load_target(service: Service, object_id: int) -> _Target:
 def _check(
     target: _Target, poses: np.ndarray, hand: Any, mu: float, seed: int
 ) -> tuple[list[str | None], np.ndarray, Any]:
-    """Per pose None (it holds on one part) or why it is refused; (k,) int part index; the evaluation."""
+    """Per pose None (the hand can take it) or why it is refused; (k,) int part index; the evaluation.
+
+    A pose is refused only when it is not rigid, when the hand collides with the object along its closing
+    sweep (the voxel sweep's verdict confirmed on the exact link meshes: _sweep_collides) or when its pads
+    close on nothing; a pose whose pads touch is kept whatever its quality, with its outcome."""
     k = len(poses)
     rigid = rigid_poses(poses)
     # Poses that are not rigid are scored as the identity (and refused); the rest as given.
     safe = np.where(rigid[:, None, None], np.nan_to_num(poses), np.eye(4))
     evaluation = evaluate_poses(target.mesh, safe, hand, mu, rng=np.random.default_rng(seed))
     assert evaluation.faces is not None  # evaluate_poses always reports the faces
-    part = assign_grasps(Grasps(evaluation.contacts, evaluation.normals, evaluation.quality,
-                                np.maximum(evaluation.faces, 0)), target.face_labels)  # fmt: skip
+    collides = ~evaluation.collision_free
+    recheck = np.flatnonzero(collides & evaluation.closed & rigid)
+    if len(recheck):
+        collides[recheck] = _sweep_collides(target.mesh, hand, safe[recheck])
+    faces = np.maximum(evaluation.faces, 0)
+    labels = target.face_labels[faces]
+    # a grasp whose contacts lie on two parts is stored on the part of the first pad's contact
+    part = np.where(labels[:, 0] >= 0, labels[:, 0], labels[:, 1])
     reasons: list[str | None] = []
     for i in range(k):
         if not rigid[i]:
             reasons.append("not a rigid transform: the 3x3 block must be a rotation and the last row 0 0 0 1")
-        elif not evaluation.collision_free[i]:
-            reasons.append("the opened gripper at this pose collides with the object")
+        elif collides[i]:
+            reasons.append("the hand at this pose collides with the object (opened or along its sweep)")
         elif not evaluation.closed[i]:
-            reasons.append("the jaws, closed along the pose's x axis, meet nothing within the opening")
-        elif not evaluation.valid[i]:
-            reasons.append("not a valid grasp: wider than the opening, not through material or no closure")
+            reasons.append("the pads, closed from the opening at this pose, meet nothing")
         elif part[i] < 0:
-            reasons.append("the jaws close on two different parts (or on faces no part holds)")
+            reasons.append("the pads close on faces no part holds")
         else:
             reasons.append(None)
     return reasons, part, evaluation
+
+
+# The exact check below stops each pad link this far (metres of pad travel) before its stop: at the stop the
+# pad touches the object by design.
+_PAD_CLEARANCE = 5e-4
+
+
+def _sweep_collides(mesh: trimesh.Trimesh, gripper: Any, poses: np.ndarray) -> np.ndarray:
+    """(m,) bool: some link's exact collision mesh meets the object along the closing sweep of each pose.
+
+    gtp.sweep's voxel check is conservative (its voxels are grown so that nothing is missed): near the pads'
+    stops it flags object points within a voxel or two of a pad that never touch it. This re-checks its
+    flagged poses on the link meshes themselves (fcl) at the hand's sweep samples: still links at the
+    opening, the other moving links up to their side's pad stop, the pad links up to _PAD_CLEARANCE before
+    theirs (a pad link that reaches the object before its pad face does collides)."""
+    hand = hand_of(gripper)
+    q_open = approach_q(gripper, hand)
+    stops = close_pads(RayCaster(mesh), hand, poses, q_open)
+    world = CollisionManager()
+    world.add_object("object", mesh)
+    links = CollisionManager()
+    for name, link in hand.links.items():
+        links.add_object(name, link)
+    back = _PAD_CLEARANCE / hand.reach if hand.reach > 0 else 0.0
+    toward = 1.0 if hand.q_closed > hand.q_open else -1.0
+    out = np.zeros(len(poses), dtype=bool)
+    for i, pose in enumerate(poses):
+        # each side's last joint value: its pad's stop (or closed when it met nothing), less the clearance
+        last = [float(q) - toward * back for q in stops.q[i]]
+        far = last[0] if toward * (last[0] - last[1]) > 0 else last[1]
+        for q in hand.sweep_samples(q_open, far if toward * (far - q_open) > 0 else q_open):
+            placed = hand.link_poses(float(q))
+            active = []
+            for name in hand.links:
+                side = hand.side.get(name, 0)
+                limit = last[0] if side < 0 else last[1]
+                if (side == 0 and q != q_open) or (side != 0 and toward * (q - limit) > 1e-12):
+                    continue
+                links.set_transform(name, pose @ placed[name])
+                active.append(name)
+            if active and _any_hit(links, world, set(active)):
+                out[i] = True
+                break
+    return out
+
+
+def _any_hit(links: CollisionManager, world: CollisionManager,
+             active: set[str]) -> bool:  # fmt: skip
+    hit, names = links.in_collision_other(world, return_names=True)
+    return bool(hit) and any(a in active or b in active for a, b in names)
