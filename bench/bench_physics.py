@@ -10,8 +10,8 @@
    trial's few constants were set looking at it.
 2. A sanity object with an analytical answer (not ACRONYM's): a 4 x 4 x 6 cm box held at its centre with
    the approach along its long side, so gravity pulls it out along the pads. The hand holds it when the
-   pads' friction 2 mu F (F = 70 N per finger) exceeds its weight with the shake's peak acceleration
-   m (g + a); it drops it otherwise. Mass and friction are varied across that line.
+   pads' friction 2 mu F (F the MuJoCo trial's grip per finger, 10 N) exceeds its weight with the shake's
+   peak acceleration m (g + a); it drops it otherwise. Mass and friction are varied across that line.
 
     .venv/bin/python bench/bench_physics.py [--n 400] [--engines mujoco,pybullet] [--acronym DIR]
 """
@@ -28,7 +28,7 @@ import trimesh
 from _common import REPO, header, load_line, parser, table
 
 from gtp.gripper import FRANKA
-from gtp.simulation import RATED_CLOSE_FORCE, simulate_grasps
+from gtp.simulation import simulate_grasps
 from gtp.trial_mujoco import MujocoTrial, start_collisions
 
 DEFAULT_ACRONYM = REPO.parent / "shared" / "acronym"
@@ -114,11 +114,11 @@ def bench_box(engines: list[str]) -> None:
     box = trimesh.creation.box(extents=(0.04, 0.04, 0.06))
     pose = np.eye(4)
     pose[2, 3] = -FRANKA.centre_depth  # the grasp centre at the box's centre, approach along its long side
-    force = RATED_CLOSE_FORCE["franka"]
     trial = MujocoTrial()
+    force = trial.grip_force("franka")
     accel = (2 * math.pi * trial.shake_frequency) ** 2 * trial.shake_amplitude
     rows = []
-    for mass, mu in [(0.2, 1.0), (1.0, 0.5), (2.0, 0.5), (5.0, 0.5), (10.0, 0.5), (1.0, 0.1), (1.0, 0.05)]:
+    for mass, mu in [(0.2, 1.0), (0.2, 0.5), (0.4, 0.5), (1.0, 0.5), (2.0, 0.5), (0.2, 0.1), (0.2, 0.05)]:
         holds = 2 * mu * force > mass * (9.81 + accel)
         row = [f"{mass:g} kg, mu {mu:g}", f"{2 * mu * force:.0f} N vs {mass * (9.81 + accel):.0f} N",
                "holds" if holds else "drops"]  # fmt: skip
@@ -128,7 +128,7 @@ def bench_box(engines: list[str]) -> None:
             )
             row.append("holds" if result.passed[0] else "drops")
         rows.append(row)
-    table(rows, ["box", "friction vs load", "expected", *engines])
+    table(rows, ["box", "friction vs load (mujoco)", "expected (mujoco)", *engines])
 
 
 def main() -> None:

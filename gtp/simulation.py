@@ -532,8 +532,9 @@ class _Scene:
 
 
 @dataclass
-class _Trial:
-    """The record of one trial while it runs (SimulationResult holds k of them as arrays)."""
+class TrialRecord:
+    """The record of one trial while it runs, in either engine (SimulationResult holds k of them as arrays,
+    gather_trials)."""
 
     passed: bool = False
     closed: bool = False
@@ -547,11 +548,11 @@ class _Trial:
     seconds: float = 0.0
 
 
-def _run_trial(scene: _Scene, world_from_mesh: np.ndarray) -> _Trial:
+def _run_trial(scene: _Scene, world_from_mesh: np.ndarray) -> TrialRecord:
     """One shake test of the object placed at world_from_mesh against the hand at its start."""
     start = time.perf_counter()
     hand, obj, constraint = scene.build(world_from_mesh)
-    trial = _Trial(start_collision=scene.start_collision(hand, obj))
+    trial = TrialRecord(start_collision=scene.start_collision(hand, obj))
     try:
         trial.width, trial.steps = scene.close_jaws(hand)
         trial.contact[0] = scene.touching(hand, obj)
@@ -587,7 +588,20 @@ def _run_trial(scene: _Scene, world_from_mesh: np.ndarray) -> _Trial:
 def _noisy(
     poses: np.ndarray, test: ShakeTest, rng: np.random.Generator | Sequence[np.random.Generator]
 ) -> np.ndarray:
-    """(k, 4, 4) poses moved by execution noise in the gripper frame (none when the test's noise is 0).
+    """noisy_poses with the test's execution noise."""
+    return noisy_poses(poses, test.pose_noise_m, test.pose_noise_deg, test.pose_noise_pivot, rng)
+
+
+def noisy_poses(
+    poses: np.ndarray,
+    metres: float,
+    degrees: float,
+    pivot_depth: float,
+    rng: np.random.Generator | Sequence[np.random.Generator],
+) -> np.ndarray:
+    """(k, 4, 4) poses moved by execution noise in the gripper frame, the draw both engines' trials make:
+    a rotation of std `degrees` per axis about the point `pivot_depth` along the gripper's z, and a shift of
+    std `metres` per axis (none when both are 0).
 
     rng: one Generator for all k poses (drawn in order), or k Generators, pose i's noise from rng[i] (so a
     trial's noise depends only on its own Generator, not on the trials simulated with it). The draws are
@@ -600,9 +614,9 @@ def _noisy(
             raise ValueError(f"{len(poses)} poses but {len(rng)} Generators; give one per pose or one")
         draws = np.array([g.standard_normal(6) for g in rng]).reshape(len(poses), 6)
     noise = np.tile(np.eye(4), (len(poses), 1, 1))
-    noise[:, :3, :3] = Rotation.from_rotvec(draws[:, :3] * math.radians(test.pose_noise_deg)).as_matrix()
-    pivot = np.array([0.0, 0.0, test.pose_noise_pivot])
-    noise[:, :3, 3] = draws[:, 3:] * test.pose_noise_m + pivot - noise[:, :3, :3] @ pivot
+    noise[:, :3, :3] = Rotation.from_rotvec(draws[:, :3] * math.radians(degrees)).as_matrix()
+    pivot = np.array([0.0, 0.0, pivot_depth])
+    noise[:, :3, 3] = draws[:, 3:] * metres + pivot - noise[:, :3, :3] @ pivot
     return poses @ noise
 
 
@@ -729,11 +743,11 @@ def simulate_grasps(
         "simulate": (done - decomposed) * 1e3,
         "total": (done - start) * 1e3,
     }
-    return _gather(trials, _read_hull_count(hulls), timing)
+    return gather_trials(trials, _read_hull_count(hulls), timing)
 
 
-def _gather(trials: list[_Trial], hulls: int, timing: dict[str, float]) -> SimulationResult:
-    """The SimulationResult of k trial records."""
+def gather_trials(trials: Sequence[TrialRecord], hulls: int, timing: dict[str, float]) -> SimulationResult:
+    """The SimulationResult of k trial records (either engine's)."""
     k = len(trials)
     return SimulationResult(
         passed=np.array([t.passed for t in trials], dtype=bool),

@@ -9,9 +9,10 @@ The world of one trial (MuJoCo, no rendering, fixed time step, implicit integrat
   along world x, and is driven kinematically along the trajectory: each step sets its pose and velocity,
   so contacts see the hand's true motion. Its root body is far heavier than any object (_HAND_MASS), so
   the contacts barely push it within a step;
-- each finger is pushed closed by a constant force, the hand's rated grip force per finger
-  (RATED_CLOSE_FORCE: the Franka Hand's 70 N continuous), against joint damping that sets the free
-  closing speed `close_speed`: it stops on contact and keeps squeezing with that force;
+- each finger is pushed closed by a constant force per finger (ACRONYM_GRIP_FORCE, 10 N, by default: the
+  grip of ACRONYM's FleX trials, which resists far less torque than the Franka Hand's rated 70 N; the rated
+  force is `close_force=None`), against joint damping that sets the free closing speed `close_speed`: it
+  stops on contact and keeps squeezing with that force;
 - the object is a free body placed so that the given pose holds (world_from_mesh = world_from_gripper @
   gripper_from_mesh); its collision shape is a set of convex hulls (CoACD at a tight concavity threshold,
   cached per mesh by sha256; a convex mesh is its own hull), its mass the given mass (else density times
@@ -25,9 +26,13 @@ FleX grasping scenes of the same group, translation along the approach and rotat
 axis, at a rate that keeps a trial short): gravity off, close until both fingers stall; gravity on along
 the approach (world -z), settle; lift `lift_height` against gravity; shake (`shake_cycles` at
 `shake_frequency`, +-`shake_amplitude` along the approach and +-`shake_angle_deg` about the closing axis,
-amplitude ramped in and out); hold. Success: the fingers closed on the object (both touch it, the pads did
-not meet) and both fingers still touch it at the end, which is what ACRONYM's label `object_in_gripper`
-records. A finger touches the object when it is within _TOUCH of it.
+amplitude ramped in and out); hold. The amplitudes (6 cm, 30 degrees) and the 10 N grip were chosen by
+measurement against ACRONYM's FleX labels of its example table (bench/bench_judgments.py,
+bench/results/judgments.md: the rotation about the closing axis is what separates FleX's failures, which
+follow the distance of the centre of mass from that axis); they are in-sample there.
+Success: the fingers closed on the object (both touch it, the pads did not meet) and both fingers still
+touch it at the end, which is what ACRONYM's label `object_in_gripper` records. A finger touches
+the object when it is within _TOUCH of it.
 """
 
 from __future__ import annotations
@@ -39,7 +44,7 @@ import tempfile
 import time
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
@@ -50,7 +55,15 @@ from scipy.spatial.transform import Rotation
 
 from gtp.budget import check_budget
 from gtp.hand_mjcf import HandModel, hand_model
-from gtp.simulation import RATED_CLOSE_FORCE, ShakeTest, SimulationResult, SimulationUnavailable, _noisy
+from gtp.simulation import (
+    RATED_CLOSE_FORCE,
+    ShakeTest,
+    SimulationResult,
+    SimulationUnavailable,
+    TrialRecord,
+    gather_trials,
+    noisy_poses,
+)
 
 ENGINE = "mujoco"
 PROTOCOL = "acronym"
@@ -70,6 +83,9 @@ _TOUCH = 5e-4
 _MIN_PER_PROCESS = 16
 # Mass (kg) of the driven hand's root body (see _World).
 _HAND_MASS = 1000.0
+# Grip force (N per finger) of the default trial (MujocoTrial.close_force): the grasp force limit of the
+# FleX grasping scenes of ACRONYM's group, 10 N.
+ACRONYM_GRIP_FORCE = 10.0
 # Overlap (m) of the open hand with the object's hulls that counts as starting in collision.
 _START_OVERLAP = 5e-4
 
@@ -80,7 +96,8 @@ class MujocoTrial:
 
     time_step            : fixed physics step
     close_speed          : finger speed while closing, per finger
-    close_force          : grip force per finger; None takes the hand's rated force (RATED_CLOSE_FORCE)
+    close_force          : grip force per finger (ACRONYM_GRIP_FORCE); None takes the hand's rated force
+                           (RATED_CLOSE_FORCE)
     close_timeout        : closing stops after this long even if a finger still moves
     settle_time          : gravity on, hand still, before lifting
     lift_height, lift_time : lift against gravity (smooth cosine profile)
@@ -106,13 +123,13 @@ class MujocoTrial:
 
     time_step: float = 0.002
     close_speed: float = 0.1
-    close_force: float | None = None
+    close_force: float | None = ACRONYM_GRIP_FORCE
     close_timeout: float = 0.6
     settle_time: float = 0.2
     lift_height: float = 0.1
     lift_time: float = 0.3
-    shake_amplitude: float = 0.02
-    shake_angle_deg: float = 10.0
+    shake_amplitude: float = 0.06
+    shake_angle_deg: float = 30.0
     shake_frequency: float = 2.0
     shake_cycles: int = 2
     hold_time: float = 0.1
@@ -297,20 +314,6 @@ def _matrix(position: np.ndarray, wxyz: np.ndarray) -> np.ndarray:
     return out
 
 
-@dataclass
-class _Record:
-    passed: bool = False
-    closed: bool = False
-    width: float = math.nan
-    contact: np.ndarray = field(default_factory=lambda: np.zeros((3, 2), dtype=bool))
-    slip: float = math.nan
-    turn_deg: float = math.nan
-    com_in_hand: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
-    start_collision: bool = False
-    steps: int = 0
-    seconds: float = 0.0
-
-
 class _World:
     """One compiled MuJoCo model of the hand and the object, reused for every trial of the batch."""
 
@@ -418,10 +421,10 @@ class _World:
         mj.mj_forward(m, d)
         return self.contacts()[1]
 
-    def run(self, world_from_mesh: np.ndarray) -> _Record:
+    def run(self, world_from_mesh: np.ndarray) -> TrialRecord:
         mj, m, d, trial = self.mj, self.model, self.data, self.trial
         start = time.perf_counter()
-        record = _Record()
+        record = TrialRecord()
         record.start_collision = self.place(world_from_mesh) < -_START_OVERLAP
         rest = self.rest_q
         # Close: both fingers at close_speed towards the closed position, with gravity off.
@@ -482,7 +485,7 @@ class _World:
 
 
 def _run_chunk(args: tuple[str, np.ndarray, np.ndarray, list[np.ndarray], float, float | None,
-                           MujocoTrial, np.ndarray]) -> list[_Record]:  # fmt: skip
+                           MujocoTrial, np.ndarray]) -> list[TrialRecord]:  # fmt: skip
     """Trials of a chunk of poses in one process (the unit of work of the process pool)."""
     name, vertices, faces, hulls, mu, mass, trial, poses = args
     mesh = trimesh.Trimesh(vertices, faces, process=False)
@@ -543,7 +546,7 @@ def simulate_grasps(
         raise ValueError(f"mass must be positive (kg), got {mass}")
     _mujoco()
     hand_model(hand)  # fails early for a hand without a model
-    noisy = _noisy(poses, replace_noise(trial), rng)
+    noisy = noisy_poses(poses, trial.pose_noise_m, trial.pose_noise_deg, trial.pose_noise_pivot, rng)
     start = time.perf_counter()
     cache_file_count = (
         len(list((cache_dir or _cache_dir()).glob("*.npz"))) if (cache_dir or _cache_dir()).exists() else 0
@@ -568,40 +571,17 @@ def simulate_grasps(
         "simulate": (done - decomposed) * 1e3,
         "total": (done - start) * 1e3,
     }
-    k = len(records)
-    return SimulationResult(
-        passed=np.array([r.passed for r in records], dtype=bool),
-        closed=np.array([r.closed for r in records], dtype=bool),
-        width=np.array([r.width for r in records], dtype=np.float64),
-        contact=np.array([r.contact for r in records], dtype=bool).reshape(k, 3, 2),
-        slip=np.array([r.slip for r in records], dtype=np.float64),
-        turn_deg=np.array([r.turn_deg for r in records], dtype=np.float64),
-        com_in_hand=np.array([r.com_in_hand for r in records], dtype=np.float64).reshape(k, 3),
-        start_collision=np.array([r.start_collision for r in records], dtype=bool),
-        seconds=np.array([r.seconds for r in records], dtype=np.float64),
-        steps=np.array([r.steps for r in records], dtype=np.int64),
-        hulls=len(hulls),
-        timing_ms=timing,
-    )
-
-
-def replace_noise(trial: MujocoTrial) -> ShakeTest:
-    """The trial's execution noise in the form gtp.simulation's noise draw reads."""
-    return replace(
-        ShakeTest(),
-        pose_noise_m=trial.pose_noise_m,
-        pose_noise_deg=trial.pose_noise_deg,
-        pose_noise_pivot=trial.pose_noise_pivot,
-    )
+    return gather_trials(records, len(hulls), timing)
 
 
 def trial_of(test: ShakeTest | None) -> MujocoTrial:
-    """The MuJoCo trial with a PyBullet ShakeTest's grip force, density and execution noise (the rest of
-    the ShakeTest describes PyBullet's world and does not carry over)."""
+    """The MuJoCo trial with a PyBullet ShakeTest's grip force (its default, the rated force, maps to the
+    trial's own default grip), density and execution noise (the rest of the ShakeTest describes PyBullet's
+    world and does not carry over)."""
     if test is None:
         return MujocoTrial()
     return MujocoTrial(
-        close_force=test.close_force,
+        close_force=ACRONYM_GRIP_FORCE if test.close_force is None else test.close_force,
         density=test.density,
         pose_noise_m=test.pose_noise_m,
         pose_noise_deg=test.pose_noise_deg,

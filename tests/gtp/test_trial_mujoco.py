@@ -1,5 +1,6 @@
 """The MuJoCo trial: the Franka Hand generated from its description, and outcomes a user can check by hand
-(a box held at its centre stays when the pads' friction carries its weight and drops when it cannot)."""
+(a box held at its centre stays when the pads' friction carries its weight through the shake and drops when
+it cannot)."""
 
 from __future__ import annotations
 
@@ -53,23 +54,33 @@ def test_a_missing_description_says_where_it_looked(tmp_path) -> None:
         franka_hand(tmp_path)
 
 
+def load(mass: float) -> float:
+    """Newtons the pads must carry: the weight with the shake's peak acceleration along the approach."""
+    t = MujocoTrial()
+    return mass * (9.81 + (2 * math.pi * t.shake_frequency) ** 2 * t.shake_amplitude)
+
+
 @pytest.mark.parametrize(
-    ("mass", "mu", "holds"),
+    ("mass", "mu"),
     [
-        (1.0, 0.5, True),  # pads' friction 2 * 0.5 * 70 N = 70 N against 10 N of weight
-        (2.0, 0.5, True),
-        (10.0, 0.5, False),  # 98 N of weight against 70 N
-        (1.0, 0.05, False),  # 7 N against 10 N
+        (0.2, 0.5),  # pads' friction 2 * 0.5 * 10 N = 10 N against 3.9 N
+        (0.3, 1.0),
+        (1.0, 0.5),  # 19 N against 10 N
+        (0.2, 0.05),  # 1 N against 3.9 N
     ],
 )
-def test_a_box_held_at_its_centre_stays_exactly_when_friction_carries_it(mass, mu, holds) -> None:
+def test_a_box_held_at_its_centre_stays_exactly_when_friction_carries_it(mass, mu) -> None:
+    force = MujocoTrial().grip_force("franka")
+    assert force == 10.0  # the default trial's grip (ACRONYM's), not the hand's rated 70 N
+    holds = 2 * mu * force > 1.5 * load(mass)
+    assert holds or 2 * mu * force < load(mass) / 1.5  # every case is well clear of the line
     result = trial(BOX, centred(), mu, mass)
     assert bool(result.closed[0])
     assert not result.start_collision[0]
     assert result.width[0] == pytest.approx(0.04, abs=1e-3)  # the pads stop at the box's faces
     assert bool(result.passed[0]) is holds
     if holds:
-        assert result.slip[0] < 2e-3 and result.turn_deg[0] < 2.0
+        assert result.slip[0] < 5e-3 and result.turn_deg[0] < 2.0  # soft contacts creep a little at 10 N
 
 
 def test_the_hand_closes_along_the_gripper_x_axis() -> None:
@@ -117,7 +128,7 @@ def test_engine_choice() -> None:
 def test_mass_is_an_input_of_both_engines() -> None:
     for engine in ENGINES:
         light = simulate_grasps(
-            BOX, centred(), FRANKA, 0.5, rng=np.random.default_rng(0), engine=engine, mass=0.5
+            BOX, centred(), FRANKA, 0.5, rng=np.random.default_rng(0), engine=engine, mass=0.2
         )
         heavy = simulate_grasps(
             BOX, centred(), FRANKA, 0.5, rng=np.random.default_rng(0), engine=engine, mass=20.0

@@ -36,13 +36,14 @@ def poses() -> list[list[list[float]]]:
 
 
 def test_simulate_answers_each_pose_in_order_with_the_engine_and_protocol(client) -> None:
-    data = {"poses": json.dumps(poses()), "gripper": "franka", "mass": "1.0", "friction": "0.5"}
+    # pads' friction 2 * 0.5 * 10 N (the trial's grip per finger) against 0.3 kg * (g + the shake's 9.5 m/s2)
+    data = {"poses": json.dumps(poses()), "gripper": "franka", "mass": "0.3", "friction": "0.5"}
     response = client.post("/grasps/simulate", files={"mesh": ("box.stl", box_stl())}, data=data)
     assert response.status_code == 200, response.text
     body = response.json()
     held, beside = body["results"]
     assert held["success"] and held["closed"] and not held["start_collision"]
-    assert held["slip_m"] < 0.002 and held["turn_deg"] < 2
+    assert held["slip_m"] < 0.005 and held["turn_deg"] < 2
     assert not beside["success"] and not beside["closed"] and beside["slip_m"] is None
     assert body["stats"]["engine"] == "mujoco" and body["stats"]["protocol"] == "acronym"
     assert body["stats"]["ms_per_trial"] > 0 and body["stats"]["trials"] == 2
@@ -52,7 +53,7 @@ def test_mass_and_friction_decide_the_outcome(client) -> None:
     files = {"mesh": ("box.stl", box_stl())}
     heavy = {"poses": json.dumps(poses()[:1]), "gripper": "franka", "mass": "20", "friction": "0.5"}
     assert client.post("/grasps/simulate", files=files, data=heavy).json()["results"][0]["success"] is False
-    slippery = {"poses": json.dumps(poses()[:1]), "gripper": "franka", "mass": "1", "friction": "0.05"}
+    slippery = {"poses": json.dumps(poses()[:1]), "gripper": "franka", "mass": "0.3", "friction": "0.05"}
     answer = client.post("/grasps/simulate", files=files, data=slippery).json()
     assert answer["results"][0]["success"] is False
 
@@ -92,10 +93,10 @@ def test_gtp_simulate_mesh_prints_the_same_answer(client, tmp_path, capsys) -> N
     pose_file.write_text(json.dumps(poses()))
     out = tmp_path / "answer.json"
     code = main(["simulate", "--mesh", str(mesh), "--poses", str(pose_file), "--gripper", "franka",
-                 "--mass", "1", "--mu", "0.5", "--out", str(out)])  # fmt: skip
+                 "--mass", "0.3", "--mu", "0.5", "--out", str(out)])  # fmt: skip
     assert code == 0
     cli = json.loads(out.read_text())
-    data = {"poses": json.dumps(poses()), "gripper": "franka", "mass": "1", "friction": "0.5"}
+    data = {"poses": json.dumps(poses()), "gripper": "franka", "mass": "0.3", "friction": "0.5"}
     api = client.post("/grasps/simulate", files={"mesh": ("box.stl", box_stl())}, data=data).json()
     assert cli["results"] == api["results"]
     assert "1 of 2 poses held (mujoco, acronym protocol" in capsys.readouterr().err
