@@ -6,8 +6,9 @@ geometry, the joint origins, axes, limits and mimic relations from the xacro and
 tree of them; it does not run xacro (the files use only constant properties and `${...}` arithmetic).
 
 Frame: the hand's root body is the gtp / ACRONYM gripper frame (z approach, x closing, origin at the
-mounting face). franka_description's hand link closes along its y axis, so the hand link hangs under the
-root body turned +90 degrees about z (hand link y = gripper -x).
+mounting face). franka_description's hand link closes along its y axis; it hangs under the root body in the
+frame gtp.hand gives it (gtp.hand.FRANKA_FRAME: turned -90 degrees about z, hand link y = gripper +x), so the
+finger at gripper -x is the same link in the trial as in gtp's sweep, contacts and exports.
 
 The model a `HandModel` carries:
 - `hand_body`: the gripper-frame body (the caller gives it a free joint and drives it);
@@ -28,6 +29,8 @@ from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation
+
+from gtp.hand import FRANKA_FRAME
 
 # Where the upstream hand descriptions live (one folder per hand, as in their repositories).
 HANDS_DIR = Path(os.environ.get("GTP_HANDS_DIR", str(Path(__file__).resolve().parent / "hands")))
@@ -89,6 +92,12 @@ def _floats(text: str | None, default: str = "0 0 0") -> np.ndarray:
 def _quat(rpy: np.ndarray) -> np.ndarray:
     """MuJoCo (w, x, y, z) quaternion of URDF roll-pitch-yaw (fixed axes x, y, z)."""
     x, y, z, w = Rotation.from_euler("xyz", rpy).as_quat()
+    return np.array([w, x, y, z])
+
+
+def _wxyz(matrix: np.ndarray) -> np.ndarray:
+    """MuJoCo (w, x, y, z) quaternion of a rotation matrix."""
+    x, y, z, w = Rotation.from_matrix(matrix).as_quat()
     return np.array([w, x, y, z])
 
 
@@ -158,12 +167,16 @@ def franka_hand(hands_dir: Path | None = None) -> HandModel:
         mimic = joint.find("mimic")
         if side == "rightfinger" and mimic is None:
             raise HandUnavailable("finger_joint2 of the Franka Hand should mimic finger_joint1")
-    # Hand link turned +90 degrees about z under the gripper frame: its y (closing) becomes gripper -x.
-    turn = _fmt(_quat(np.array([0.0, 0.0, math.pi / 2])))
+    # The hand link in gtp.hand's frame under the gripper frame; the finger sliding along the hand link's +y
+    # is the one at gripper +x (finger_bodies lists the -x finger first).
+    turn = _fmt(_wxyz(FRANKA_FRAME[:3, :3]))
+    left_at_plus_x = (FRANKA_FRAME[:3, :3] @ [0.0, 1.0, 0.0])[0] > 0
+    left, right = "franka_leftfinger", "franka_rightfinger"
+    order = (right, left) if left_at_plus_x else (left, right)
     body = (
         '<body name="franka_gripper">'
         f'<inertial pos="0 0 0.03" mass="{_FRANKA_HAND_MASS}" diaginertia="2.5e-3 2.5e-3 1.7e-3"/>'
-        f'<body name="franka_hand" quat="{turn}">'
+        f'<body name="franka_hand" pos="{_fmt(FRANKA_FRAME[:3, 3])}" quat="{turn}">'
         '<geom class="palm" type="mesh" mesh="franka_hand_collision"/>' + "".join(fingers) + "</body></body>"
     )
     return HandModel(
@@ -177,7 +190,7 @@ def franka_hand(hands_dir: Path | None = None) -> HandModel:
             '<exclude body1="franka_leftfinger" body2="franka_rightfinger"/>'
         ),
         hand_body="franka_gripper",
-        finger_bodies=("franka_leftfinger", "franka_rightfinger"),
+        finger_bodies=order,
         finger_joints=(joints[0], joints[1]),
         open_position=upper,
         closed_position=lower,
