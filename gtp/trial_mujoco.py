@@ -17,8 +17,9 @@ The world of one trial (MuJoCo, no rendering, fixed time step, implicit integrat
   gripper_from_mesh); its collision shape is a set of convex hulls (CoACD at a tight concavity threshold,
   cached per mesh by sha256; a convex mesh is its own hull), its mass the given mass (else density times
   volume) with the mesh's own centre of mass and inertia, and its friction the given coefficient (used for
-  every contact with the hand). While the fingers close its motion is damped (closing_damping_time), as
-  if it rested where it is, so the first finger to touch it pushes it instead of knocking it away.
+  every contact with the hand). While the fingers close it floats free without gravity, as in ACRONYM's
+  trial (closing_damping_time can damp its motion instead, as if it rested where it is; measured against
+  FleX, the free object agrees better: bench/results/judgments.md).
 
 The protocol ("acronym"; ACRONYM's physics trial as its data describes it: the gripper closes on the object
 without gravity, then gravity acts along the approach while the hand shakes; the shake's form follows the
@@ -114,7 +115,8 @@ class MujocoTrial:
     closing_damping_time : while the fingers close, the object's motion is damped with this time constant
                            (damping = mass / time, inertia / time), as if it rested where it is: it moves
                            as far as the fingers push it instead of being kicked off by the first finger
-                           to touch and floating away; None closes on a free-floating object
+                           to touch and floating away; None (the default, ACRONYM's) closes on a
+                           free-floating object
     pose_noise_m, pose_noise_deg, pose_noise_pivot : execution noise as in gtp.simulation.ShakeTest
     multiccd             : MuJoCo's multi-point contacts between convex shapes (a flat pad on a flat face
                            touches at several points, whose friction resists turning); off, each pair of
@@ -137,7 +139,7 @@ class MujocoTrial:
     patch_radius: float = 0.0
     contact_timeconst: float = 0.004
     decomposition_threshold: float = 0.02
-    closing_damping_time: float | None = 0.01
+    closing_damping_time: float | None = None
     pose_noise_m: float = 0.0
     pose_noise_deg: float = 0.0
     pose_noise_pivot: float = 0.0
