@@ -24,8 +24,9 @@ from types import ModuleType
 
 # The modules with compiled pieces: the superquadric solver, the part-ranking bit count, the sweep check,
 # the first-hit steps, the tie settling, the layout screen's nearest-point table and the storage form's
-# walk. Each has a warm_up() that calls its pieces once on small inputs.
-MODULES = ("fitting_lm", "similarity", "sweep", "rays", "ties", "registration", "meshorder")
+# walk, and the depth PNG reader's row filters. Each has a warm_up() that calls its pieces once on small
+# inputs.
+MODULES = ("fitting_lm", "similarity", "sweep", "rays", "ties", "registration", "meshorder", "pointfile")
 
 
 def _module(name: str) -> ModuleType:
