@@ -30,6 +30,10 @@ def _no_nul(value: str | None) -> str | None:
 NoNul = AfterValidator(_no_nul)
 
 MeshField = Annotated[UploadFile, File(description="the mesh file: .stl .obj .ply .off or .glb")]
+OptionalMeshField = Annotated[
+    UploadFile | None,
+    File(description="the mesh file: .stl .obj .ply .off or .glb (or send a 'cloud' or a 'depth' image)"),
+]
 FormatField = Annotated[
     str | None, Form(alias="format", description="mesh format when the file name has no extension")
 ]

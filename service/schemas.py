@@ -208,6 +208,16 @@ class PlannedGraspOut(GraspOut):
     )
 
 
+class ObservedOut(BaseModel):
+    """What a cloud or depth image gave: the points sent, the object's (thinned) points, the plane."""
+
+    points: int = Field(description="points in the cloud (or pixels with a reading)")
+    object_points: list[Vec3] = Field(description="the object's points, one per range-image pixel")
+    support_plane: list[float] = Field(description="[a, b, c, d], (a, b, c) toward the object")
+    parts: int = Field(description="superquadric parts completing the unseen side")
+    clusters: int = Field(description="clusters standing on the plane; grasps are for the largest")
+
+
 class PlanOut(BaseModel):
     grasps: list[PlannedGraspOut]
     stats: RobotPlanStats
@@ -215,6 +225,7 @@ class PlanOut(BaseModel):
     warnings: list[str] = Field(
         default_factory=list, description="sentences about a usable but suspicious mesh (e.g. its unit)"
     )
+    observed: ObservedOut | None = Field(default=None, description="only for a cloud or a depth image")
 
 
 class GripperBoxOut(BaseModel):

@@ -8,8 +8,9 @@ from fastapi import APIRouter, Form, UploadFile
 
 from gtp.defaults import DEFAULT_METHOD, DEFAULT_MU
 from gtp.meshfile import LoadedMesh
-from service import transfer, usecases, views
+from service import cloud_input, transfer, usecases, views
 from service.bodies import CheckedRoute
+from service.cloud_input import PartialField
 from service.deps import (
     HEAVY,
     ExcludedIds,
@@ -19,6 +20,7 @@ from service.deps import (
     MeshField,
     MethodField,
     MuField,
+    OptionalMeshField,
     RankByField,
     Svc,
     TaskField,
@@ -47,10 +49,13 @@ def post_segment(svc: Svc, mesh: MeshField, file_format: FormatField = None) -> 
     return {**out, "warnings": list(loaded.warnings)}
 
 
-@router.post("/grasps", response_model=PlanOut, summary="Plan grasps on a whole mesh")
+@router.post(
+    "/grasps", response_model=PlanOut, summary="Plan grasps on a whole mesh, a cloud or a depth image"
+)
 def post_grasps(
     svc: Svc,
-    mesh: MeshField,
+    mesh: OptionalMeshField = None,
+    partial: PartialField = None,
     n: Annotated[int, Form(ge=1, le=4096)] = 64,
     gripper: GripperField = None,
     gripper_width: WidthField = None,
@@ -60,6 +65,10 @@ def post_grasps(
 ) -> dict:
     """Robust, collision-free grasps for the gripper planned directly on the whole mesh, best first."""
     hand = resolve_gripper(gripper, gripper_width)
+    cloud_input.neither(mesh, partial)
+    if partial is not None:
+        return cloud_input.plan_answer(svc, partial, n, gripper=hand, mu=mu, rank_by=rank_by)
+    assert mesh is not None
     _, loaded = load_upload(svc, mesh, file_format)
     if rank_by == "predicted_success":
         rated = usecases.plan_rated(svc, loaded.mesh, n, gripper=hand, mu=mu)
