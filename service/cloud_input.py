@@ -191,6 +191,25 @@ def plan_answer(
     return {**answer, "observed": observed_view(seen), "warnings": warnings}
 
 
+def segment_answer(service: Service, view: PartialInput) -> dict[str, Any]:
+    """POST /segment for a cloud or a depth image: the completed parts, the part of every object point
+    (in the order of observed.object_points; n_faces counts a part's points), plus `observed`."""
+    seen = observe_input(service, view)
+    counts = np.bincount(seen.part_labels, minlength=len(seen.parts))
+    parts = [
+        {"index": i, "superquadric": views.superquadric_view(sq), "n_faces": int(counts[i])}
+        for i, sq in enumerate(seen.parts)
+    ]
+    labels = seen.part_labels.tolist()
+    return {
+        "parts": parts,
+        "labels": labels,
+        "watertight": False,
+        "observed": observed_view(seen),
+        "warnings": [],
+    }
+
+
 def neither(mesh: object, view: PartialInput | None) -> None:
     """InvalidInput unless exactly one of a mesh, a cloud or a depth image was sent."""
     if mesh is None and view is None:

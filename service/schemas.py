@@ -169,16 +169,28 @@ class SegmentPartOut(BaseModel):
     n_faces: int
 
 
+class ObservedOut(BaseModel):
+    """What a cloud or depth image gave: the points sent, the object's (thinned) points, the plane."""
+
+    points: int = Field(description="points in the cloud (or pixels with a reading)")
+    object_points: list[Vec3] = Field(description="the object's points, one per range-image pixel")
+    support_plane: list[float] = Field(description="[a, b, c, d], (a, b, c) toward the object")
+    parts: int = Field(description="superquadric parts completing the unseen side")
+    clusters: int = Field(description="clusters standing on the plane; grasps are for the largest")
+
+
 class SegmentOut(BaseModel):
     parts: list[SegmentPartOut]
     labels: list[int] = Field(
         description="part index of every face of the uploaded mesh, in upload order; -1 for a face gtp "
-        "dropped as degenerate (zero area) or as a duplicate of another face"
+        "dropped as degenerate (zero area) or as a duplicate of another face (for a cloud or a depth "
+        "image: of every point of observed.object_points, and a part's n_faces counts its points)"
     )
     watertight: bool
     warnings: list[str] = Field(
         default_factory=list, description="sentences about a usable but suspicious mesh (e.g. its unit)"
     )
+    observed: ObservedOut | None = Field(default=None, description="only for a cloud or a depth image")
 
 
 class PlanStats(BaseModel):
@@ -206,16 +218,6 @@ class PlannedGraspOut(GraspOut):
         description="with rank_by=predicted_success: the probability the grasp holds by the success model "
         "the stored trials teach (stats.prior 'learned'), else its robust quality (clipped to [0.01, 0.99])",
     )
-
-
-class ObservedOut(BaseModel):
-    """What a cloud or depth image gave: the points sent, the object's (thinned) points, the plane."""
-
-    points: int = Field(description="points in the cloud (or pixels with a reading)")
-    object_points: list[Vec3] = Field(description="the object's points, one per range-image pixel")
-    support_plane: list[float] = Field(description="[a, b, c, d], (a, b, c) toward the object")
-    parts: int = Field(description="superquadric parts completing the unseen side")
-    clusters: int = Field(description="clusters standing on the plane; grasps are for the largest")
 
 
 class PlanOut(BaseModel):

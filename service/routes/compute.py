@@ -42,8 +42,14 @@ router = APIRouter(
 
 
 @router.post("/segment", response_model=SegmentOut, summary="Cut a mesh into superquadric parts")
-def post_segment(svc: Svc, mesh: MeshField, file_format: FormatField = None) -> dict:
-    """The mesh's superquadric parts and the part index of every face."""
+def post_segment(
+    svc: Svc, mesh: OptionalMeshField = None, partial: PartialField = None, file_format: FormatField = None
+) -> dict:
+    """The mesh's superquadric parts and the part index of every face (or of a view's object points)."""
+    cloud_input.neither(mesh, partial)
+    if partial is not None:
+        return cloud_input.segment_answer(svc, partial)
+    assert mesh is not None
     _, loaded = load_upload(svc, mesh, file_format)
     out = views.segment_view(usecases.segment(svc, loaded.mesh), loaded)
     return {**out, "warnings": list(loaded.warnings)}

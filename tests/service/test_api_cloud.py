@@ -110,3 +110,18 @@ def test_views_that_cannot_be_used_are_refused_with_what_to_change(client, scene
         problem = response.json()
         assert response.headers["content-type"].startswith("application/problem+json")
         assert says in problem["detail"], (says, problem["detail"])
+
+
+def test_segment_of_a_cloud_labels_every_object_point(client, scene) -> None:
+    mesh, view, _ = scene
+    data = {"viewpoint": json.dumps(view.viewpoint.tolist())}
+    response = client.post("/segment", files={"cloud": ("view.npy", _npy(view.points()))}, data=data)
+    assert response.status_code == 200, response.text
+    body = response.json()
+    points = np.array(body["observed"]["object_points"])
+    assert len(body["labels"]) == len(points)
+    assert sum(p["n_faces"] for p in body["parts"]) == len(points)
+    assert set(body["labels"]) <= {p["index"] for p in body["parts"]}
+    # the completed parts cover the can: its full extent lies within the parts' reach
+    centre = np.mean([p["superquadric"]["translation"] for p in body["parts"]], axis=0)
+    assert np.linalg.norm(centre - mesh.bounds.mean(axis=0)) < 0.03
