@@ -30,7 +30,7 @@ from gtp.pointfile import depth_to_points, read_cloud, read_depth, write_ply_poi
 from gtp.poses import CollisionChecker  # noqa: E402
 from gtp.rays import RayCaster  # noqa: E402
 from gtp.render import TABLE_PLANE, on_table, standard_view  # noqa: E402
-from gtp.robot_grasps import evaluate_poses  # noqa: E402
+from gtp.robot_grasps import evaluate_poses, plan_robot_grasps  # noqa: E402
 
 # The meshes the partial-view settings were tuned on (looked at while choosing them) and the ones that
 # were not; views 3 and 4 of every mesh were never looked at while tuning.
@@ -65,6 +65,26 @@ def run_view(mesh, truth_caster, truth_checker, index, kind, gripper, n, seed):
     return row
 
 
+def reference(args) -> None:
+    """What the full-mesh planner (gtp.robot_grasps.plan_robot_grasps, the same hand and table) finds on
+    each placed mesh: the ceiling a single view is measured against."""
+    header(f"full-mesh reference, {args.gripper}, n={args.n}")
+    rows = []
+    for name in args.only or [*TUNED, *HELD_OUT]:
+        mesh = on_table(load_mesh(args.meshes / f"{name}.ply"))
+        checker = CollisionChecker(mesh, TABLE_PLANE)
+        t0 = time.perf_counter()
+        result = plan_robot_grasps(
+            mesh, args.n, args.gripper, rng=np.random.default_rng(args.seed), checker=checker
+        )
+        seconds = time.perf_counter() - t0
+        rows.append(
+            [name, f"{np.round(mesh.extents, 3).tolist()}", str(len(result.grasps)), f"{seconds:.1f}"]
+        )
+        print(json.dumps({"mesh": name, "grasps": len(result.grasps), "seconds": seconds}), flush=True)
+    table(rows, ["mesh (resting pose)", "extents m", "grasps", "seconds"])
+
+
 def main() -> None:
     p = parser(__doc__)
     p.add_argument("--gripper", default="robotiq-2f85")
@@ -75,7 +95,15 @@ def main() -> None:
     p.add_argument("--only", nargs="*", default=None)
     p.add_argument("--kinds", nargs="*", default=["cloud", "depth"])
     p.add_argument("--out", default=None, help="JSON lines of every view (default: print only)")
+    p.add_argument(
+        "--reference",
+        action="store_true",
+        help="instead: the full-mesh planner on each placed mesh and table",
+    )
     args = p.parse_args()
+    if args.reference:
+        reference(args)
+        return
     header(
         f"partial views, {args.gripper}, n={args.n}, "
         f"views {args.first_view}..{args.first_view + args.views - 1}"
