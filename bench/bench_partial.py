@@ -33,7 +33,7 @@ from gtp.render import TABLE_PLANE, on_table, standard_view  # noqa: E402
 from gtp.robot_grasps import evaluate_poses, plan_robot_grasps  # noqa: E402
 
 # The meshes the partial-view settings were tuned on (looked at while choosing them) and the ones that
-# were not; views 3 and 4 of every mesh were never looked at while tuning.
+# were not (never run before the measurement in bench/results/partial_views.md).
 TUNED = ("gz_coke_can", "wt_rubber_mallet", "gz_cordless_drill", "wt_screwdriver", "wt_hammer")
 HELD_OUT = ("wt_nut_screwdriver", "wt_machinist_hammer", "gz_door_handle", "gz_saucepan")
 
