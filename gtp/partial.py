@@ -39,12 +39,12 @@ from scipy.spatial import cKDTree
 
 from gtp import tol
 from gtp.budget import check_budget
-from gtp.grasps import DEFAULT_MU, sample_grasp_candidates
+from gtp.grasps import DEFAULT_MU, Grasps, sample_grasp_candidates
 from gtp.gripper import Gripper, get_gripper
 from gtp.pointfile import CloudError
 from gtp.poses import CollisionChecker
 from gtp.rays import RayCaster
-from gtp.robot_grasps import MAX_ROUND, RobotGrasps, RobotPlanResult, _concatenate, pose_contacts
+from gtp.robot_grasps import MAX_ROUND, RobotGrasps, RobotPlanResult, pose_contacts
 from gtp.robust import RobustModel, robust_quality
 from gtp.segmentation import SegmentParams, segment_points
 from gtp.superquadric import Superquadric
@@ -112,6 +112,7 @@ class PartialView:
     n_observed      : how many of mesh's faces are observed surface
     clusters        : how many clusters stood over the plane
     mirrored        : whether the completion used a mirror image
+    raw_object_points : (r, 3) the object cluster's points as given (before the range image)
     timing_ms       : per step
     """
 
@@ -214,11 +215,10 @@ def fit_support_plane(
 def _thin(points: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray]:
     """(v, 3) voxel means of the points and (n,) int the voxel of each point."""
     cells = np.floor(points / voxel).astype(np.int64)
-    _, first, inverse = np.unique(cells, axis=0, return_index=True, return_inverse=True)
+    _, inverse = np.unique(cells, axis=0, return_inverse=True)
     inverse = inverse.reshape(-1)
     counts = np.bincount(inverse).astype(np.float64)
     means = np.stack([np.bincount(inverse, weights=points[:, i]) for i in range(3)], axis=1) / counts[:, None]
-    del first
     return means, inverse
 
 
@@ -635,6 +635,19 @@ def reachable_over(contacts: np.ndarray, plane: np.ndarray) -> np.ndarray:
     return (low > LOW_CONTACT) & (~steep | (low > STEEP_CONTACT))
 
 
+def _joined(items: list[RobotGrasps]) -> RobotGrasps:
+    """The robot grasps of every item, in order."""
+    items = [g for g in items if len(g)]
+    if not items:
+        return RobotGrasps(Grasps.empty(), np.zeros((0, 4, 4)), np.zeros(0), np.zeros(0))
+    return RobotGrasps(
+        Grasps.concatenate([g.grasps for g in items]),
+        np.concatenate([g.pose for g in items]),
+        np.concatenate([g.clearance for g in items]),
+        np.concatenate([g.robust_quality for g in items]),
+    )
+
+
 def jaw_faces(view: PartialView) -> np.ndarray | None:
     """The observed faces jaw 1 is drawn from: those high enough over the support and turned away from
     its normal enough that a pair drawn there can pass the support screen (reachable_over); all observed
@@ -710,7 +723,7 @@ def plan_partial_grasps(
             break
         size = min(MAX_ROUND, 2 * size)
     t2 = time.perf_counter()
-    found_all = _concatenate(kept)
+    found_all = _joined(kept)
     found_all = found_all.take(np.arange(min(n, len(found_all))))
     robust = robust_quality(caster, gripper, found_all.pose, mu, rng, model)
     found_all = RobotGrasps(found_all.grasps, found_all.pose, found_all.clearance, robust)
