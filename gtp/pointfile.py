@@ -227,6 +227,19 @@ def _read_xyz(data: bytes) -> tuple[np.ndarray, np.ndarray | None]:
 # ---- depth images -----------------------------------------------------------------------------------
 def read_depth(data: bytes, fmt: str) -> np.ndarray:
     """(h, w) float depth in metres (0 where the camera has no reading) from a .png or .npy image."""
+    try:
+        return _read_depth(data, fmt)
+    except CloudError:
+        raise
+    except (ValueError, IndexError, KeyError, struct.error, EOFError, OverflowError) as error:
+        raise CloudError(f"the {fmt.upper()} depth image could not be read: {error}") from error
+
+
+# The most pixels a depth image may have (a 4K sensor has 8.3 million).
+MAX_PIXELS = 20_000_000
+
+
+def _read_depth(data: bytes, fmt: str) -> np.ndarray:
     if fmt == "png":
         raw = read_png16(data)
         return raw.astype(np.float64) / 1000.0
@@ -236,6 +249,8 @@ def read_depth(data: bytes, fmt: str) -> np.ndarray:
             array = array[:, :, 0]
         if array.ndim != 2:
             raise CloudError(f"a .npy depth image must have shape (H, W), not {array.shape}")
+        if array.size > MAX_PIXELS:
+            raise CloudError(f"the depth image has {array.size} pixels, over the limit of {MAX_PIXELS}")
         depth = array.astype(np.float64)
         if np.isinf(depth).any():
             raise CloudError("the depth image holds Inf values: use 0 or NaN where there is no reading")
@@ -330,11 +345,14 @@ def read_png16(data: bytes) -> np.ndarray:
             "a depth PNG must be 16-bit greyscale, non-interlaced, in millimetres "
             f"(this one has bit depth {bit_depth}, colour type {colour})"
         )
+    if width * height > MAX_PIXELS or width == 0 or height == 0:
+        raise CloudError(f"the PNG is {width} x {height} pixels: a depth image has 1 to {MAX_PIXELS} pixels")
+    stride = 2 * width
     try:
-        raw = np.frombuffer(zlib.decompress(b"".join(idat)), dtype=np.uint8)
+        # at most the image's own size is inflated (a small file cannot unpack into a huge one)
+        raw = np.frombuffer(zlib.decompressobj().decompress(b"".join(idat), height * (stride + 1)), np.uint8)
     except zlib.error as error:
         raise CloudError(f"the PNG image data could not be decompressed: {error}") from error
-    stride = 2 * width
     if len(raw) < height * (stride + 1):
         raise CloudError("the PNG image data is shorter than its size says")
     rows = _unfilter(raw, height, stride, 2)
