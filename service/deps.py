@@ -30,6 +30,10 @@ def _no_nul(value: str | None) -> str | None:
 NoNul = AfterValidator(_no_nul)
 
 MeshField = Annotated[UploadFile, File(description="the mesh file: .stl .obj .ply .off or .glb")]
+OptionalMeshField = Annotated[
+    UploadFile | None,
+    File(description="the mesh file: .stl .obj .ply .off or .glb (or send a 'cloud' or a 'depth' image)"),
+]
 FormatField = Annotated[
     str | None, Form(alias="format", description="mesh format when the file name has no extension")
 ]
@@ -41,8 +45,10 @@ MuField = Annotated[float, Form(gt=0, le=10.0, description="Coulomb friction coe
 SupportPlaneField = Annotated[
     str | None,
     Form(
+        max_length=500,
         description="v3: JSON [a, b, c, d], the plane a*x + b*y + c*z + d = 0 the object stands on, with "
-        "(a, b, c) pointing to the object's side; no part of the hand may cross it"
+        "(a, b, c) pointing to the object's side; no part of the hand may cross it (for a cloud or a depth "
+        "image, default: the dominant plane under the object is found)",
     ),
 ]
 GripperField = Annotated[

@@ -9,8 +9,9 @@ from fastapi import APIRouter, Form, UploadFile
 from gtp.defaults import DEFAULT_METHOD, DEFAULT_MU
 from gtp.hand import approach_width
 from gtp.meshfile import LoadedMesh
-from service import transfer, usecases, views
+from service import cloud_input, transfer, usecases, views
 from service.bodies import CheckedRoute
+from service.cloud_input import PartialField
 from service.deps import (
     HEAVY,
     ExcludedIds,
@@ -20,6 +21,7 @@ from service.deps import (
     MeshField,
     MethodField,
     MuField,
+    OptionalMeshField,
     RankByField,
     SupportPlaneField,
     Svc,
@@ -44,17 +46,26 @@ router = APIRouter(
 
 
 @router.post("/segment", response_model=SegmentOut, summary="Cut a mesh into superquadric parts")
-def post_segment(svc: Svc, mesh: MeshField, file_format: FormatField = None) -> dict:
-    """The mesh's superquadric parts and the part index of every face."""
+def post_segment(
+    svc: Svc, mesh: OptionalMeshField = None, partial: PartialField = None, file_format: FormatField = None
+) -> dict:
+    """The mesh's superquadric parts and the part index of every face (or of a view's object points)."""
+    cloud_input.neither(mesh, partial)
+    if partial is not None:
+        return cloud_input.segment_answer(svc, partial)
+    assert mesh is not None
     _, loaded = load_upload(svc, mesh, file_format)
     out = views.segment_view(usecases.segment(svc, loaded.mesh), loaded)
     return {**out, "warnings": list(loaded.warnings)}
 
 
-@router.post("/grasps", response_model=PlanOut, summary="Plan grasps on a whole mesh")
+@router.post(
+    "/grasps", response_model=PlanOut, summary="Plan grasps on a whole mesh, a cloud or a depth image"
+)
 def post_grasps(
     svc: Svc,
-    mesh: MeshField,
+    mesh: OptionalMeshField = None,
+    partial: PartialField = None,
     n: Annotated[int, Form(ge=1, le=4096)] = 64,
     gripper: GripperField = None,
     gripper_width: WidthField = None,
@@ -65,6 +76,10 @@ def post_grasps(
 ) -> dict:
     """Robust, collision-free grasps for the gripper planned directly on the whole mesh, best first."""
     hand = resolve_gripper(gripper, gripper_width)
+    cloud_input.neither(mesh, partial)
+    if partial is not None:
+        return cloud_input.plan_answer(svc, partial, n, gripper=hand, mu=mu, rank_by=rank_by)
+    assert mesh is not None
     plane = parse_support_plane(support_plane, limits_of(svc.settings))
     _, loaded = load_upload(svc, mesh, file_format)
     if rank_by == "predicted_success":
