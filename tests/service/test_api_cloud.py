@@ -102,7 +102,7 @@ def test_views_that_cannot_be_used_are_refused_with_what_to_change(client, scene
         ({"depth": ("d.png", write_png16(np.ones((4, 4), dtype=np.uint16)))}, {}, 422, "intrinsics"),
         ({}, {"n": 4}, 422, "a point cloud (field 'cloud')"),
         ({"mesh": ("m.ply", mesh_bytes), "cloud": ("c.npy", _npy(points))}, {}, 422, "not both"),
-        ({"cloud": ("c.npy", _npy(points))}, {"support_plane": "[0, 0, 0, 1]"}, 422, "nonzero normal"),
+        ({"cloud": ("c.npy", _npy(points))}, {"support_plane": "[0, 0, 0, 1]"}, 422, "non-zero normal"),
     ]
     for files, data, status, says in cases:
         response = client.post("/grasps", files=files or None, data=data)
