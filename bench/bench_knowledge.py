@@ -19,7 +19,7 @@
    errors: by trial (binomial, sqrt(p(1-p)/trials)) and by grasp (sd of the per-grasp rates / sqrt(grasps),
    the honest one: a grasp's F trials are not independent evidence about the ranking). Also how often the
    best-predicted grasp came from another category than the query's. With --prior learned (the service's
-   default prior), transfer_mesh ranks by predicted_success over its pool (service.transfer.POOL_CARRIED:
+   default prior), transfer_mesh ranks by predicted_success over its pool (gtp.pipeline.POOL_CARRIED:
    the carried grasps and 40 grasps planned on the whole query, all rated by the learned model), and three
    more sets: the model's top N of 2N planned grasps ("planned, model"), the transfer's top N with the
    model as prior and the sources' outcomes counted, never pooled ("sources counted", the service before
@@ -45,7 +45,7 @@ import csv
 import hashlib
 import tempfile
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -56,12 +56,13 @@ from _common import header, load_line, meshes_present, parser, skip, table
 from gtp.catalog import demo_catalog
 from gtp.gripper import ROBOTIQ_2F85
 from gtp.knowledge import predicted_success
+from gtp.outcome import PLANNED
+from gtp.pipeline import MIN_GRASPS_PER_PART, TransferRequest
 from gtp.poses import CollisionChecker
 from gtp.rays import RayCaster
 from gtp.robot_grasps import plan_robot_grasps
 from gtp.robust import RobustModel
 from gtp.simulation import ShakeTest, simulate_grasps
-from service.transfer import MIN_GRASPS_PER_PART, PLANNED
 
 MU = 0.5
 GRIPPER = ROBOTIQ_2F85
@@ -322,12 +323,13 @@ def top_sets(
 ):  # -> dict of name -> found grasps (prior: a float, a function of the found grasps, or None)
     from service.transfer import transfer_mesh
 
-    common = dict(
-        max_grasps=top, gripper=GRIPPER.name, mu=MU, exclude_object_ids=query.exclude,
-        min_grasps_per_part=per_part,
-    )  # fmt: skip
-    by_predicted = transfer_mesh(service, query.mesh, rank_by="predicted_success", prior=prior, **common)
-    by_quality = transfer_mesh(service, query.mesh, rank_by="quality", **common)
+    common = TransferRequest(
+        max_grasps=top, gripper=GRIPPER, mu=MU, exclude_object_ids=query.exclude, min_grasps_per_part=per_part
+    )
+    by_predicted = transfer_mesh(
+        service, query.mesh, replace(common, rank_by="predicted_success", prior=prior)
+    )
+    by_quality = transfer_mesh(service, query.mesh, replace(common, rank_by="quality"))
     planned = plan_robot_grasps(query.mesh, top, GRIPPER, MU, rng=np.random.default_rng(300 + seed))
     sets = {"predicted": by_predicted, "quality": by_quality, "planned": planned.grasps}
     if model is not None:
@@ -340,12 +342,13 @@ def top_sets(
         # The service's ranking before its pool: the transfer's top N by predicted success with the model
         # as prior and the sources' outcomes counted too (a prior given as a function is never pooled).
         sets["sources counted"] = transfer_mesh(
-            service, query.mesh, rank_by="predicted_success", prior=model, source_weight=1.0, **common
+            service, query.mesh, replace(common, rank_by="predicted_success", prior=model, source_weight=1.0)
         )
         # The pool as this bench built it before the service did (the seventh set): the N best by the model
         # alone of the transfer's 5N best (model alone) and the same 2N planned grasps as above.
-        by_model = transfer_mesh(service, query.mesh, rank_by="predicted_success", prior=model,
-                                 source_weight=0.0, **{**common, "max_grasps": 5 * top})  # fmt: skip
+        by_model = transfer_mesh(service, query.mesh, replace(
+            common, rank_by="predicted_success", prior=model, source_weight=0.0, max_grasps=5 * top
+        ))  # fmt: skip
         none = np.zeros(len(more))
         planned_predicted = predicted_success(more.robust_quality, none, none, none, model(more))
         predicted = np.concatenate([by_model.predicted_success, planned_predicted])
@@ -394,10 +397,10 @@ def time_by_transfer(service, query: Query, target: int, test: ShakeTest, seed: 
     from service.transfer import transfer_mesh
 
     start = time.perf_counter()
-    outcome = transfer_mesh(
-        service, query.mesh, max_grasps=100, gripper=GRIPPER.name, mu=MU,
-        exclude_object_ids=query.exclude, rank_by="predicted_success", min_grasps_per_part=per_part,
-    )  # fmt: skip
+    outcome = transfer_mesh(service, query.mesh, TransferRequest(
+        max_grasps=100, gripper=GRIPPER, mu=MU, exclude_object_ids=query.exclude,
+        rank_by="predicted_success", min_grasps_per_part=per_part,
+    ))  # fmt: skip
     rng = np.random.default_rng([2000, seed])
     passed, simulated, sim = until_verified(query, outcome.pose, target, test, rng)
     return time.perf_counter() - start, sim, passed, simulated

@@ -55,24 +55,17 @@ def objects(meshes, limit):
     return found[:limit] if limit else found
 
 
-def transfer_function():
-    try:
-        from service.transfer import transfer_mesh  # the transfer use-case's home since the split
-    except ImportError:
-        from service.usecases import transfer_mesh
-    return transfer_mesh
-
-
 def main() -> int:
     args_parser = parser(__doc__)
     args_parser.add_argument("--limit", type=int, default=0, help="only the first N objects")
     args = args_parser.parse_args()
     header("transfer onto scan-like meshes")
+    from gtp.pipeline import TransferRequest
     from service.settings import Settings
     from service.store.migrate import upgrade
+    from service.transfer import transfer_mesh
     from service.usecases import Service, export_ply, read_mesh, store_object
 
-    transfer_mesh = transfer_function()
     url = f"sqlite:///{tempfile.mkdtemp()}/scans.db"
     upgrade(url)
     service = Service.from_settings(Settings(database_url=url))
@@ -89,7 +82,7 @@ def main() -> int:
     for seed, (name, (object_id, mesh)) in enumerate(ids.items()):
         scan = read_mesh(service, export_ply(scan_like(mesh, seed)), "ply").mesh
         start = time.perf_counter()
-        outcome = transfer_mesh(service, scan, exclude_object_ids=[object_id])
+        outcome = transfer_mesh(service, scan, TransferRequest(exclude_object_ids=frozenset([object_id])))
         ms = (time.perf_counter() - start) * 1e3
         times.append(ms)
         faithful = getattr(outcome, "faithful", None)

@@ -33,7 +33,7 @@ MESHES = ("wt_nut_screwdriver.ply", "gz_coke_can.ply", "wt_rubber_mallet.ply")
 DISCRETE = ("labels", "matched_parts", "source_grasp_id", "origin", "counts")
 
 
-def _arrays(outcome) -> dict[str, np.ndarray]:  # outcome: service.transfer.TransferOutcome
+def _arrays(outcome) -> dict[str, np.ndarray]:  # outcome: gtp.outcome.TransferOutcome
     """Every hashed output of one transfer, by name."""
     matches = [m for ms in outcome.matches for m in ms]
     counts = (outcome.attempted, outcome.valid, outcome.faithful, outcome.collision_rejected)
@@ -83,6 +83,7 @@ def main() -> int:
         skip("the fingerprint meshes", args.meshes)
         return 0
 
+    from gtp.pipeline import TransferRequest
     from service.settings import Settings
     from service.store.migrate import upgrade
     from service.transfer import transfer_mesh
@@ -99,7 +100,7 @@ def main() -> int:
         for path in paths:
             mesh = read_mesh(service, path.read_bytes(), "ply").mesh
             for method in ("gtp", "paper"):
-                arrays = _arrays(transfer_mesh(service, mesh, method=method))
+                arrays = _arrays(transfer_mesh(service, mesh, TransferRequest(method=method)))
                 digest = _digest(arrays)
                 overall.update(digest.encode())
                 key = f"{path.stem}/{method}"

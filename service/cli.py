@@ -487,6 +487,8 @@ def _transfer(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 0
+    from gtp.pipeline import TransferRequest
+    from service.grippers import resolve_gripper
     from service.transfer import transfer_mesh
     from service.views import transfer_view
 
@@ -496,17 +498,15 @@ def _transfer(args: argparse.Namespace) -> int:
     service = _service(settings)
     try:
         loaded = _local_mesh(service, args)
-        outcome = transfer_mesh(
-            service,
-            loaded.mesh,
+        request = TransferRequest(
             top_k=args.top_k,
             max_grasps=args.max_grasps,
-            gripper=args.gripper,
-            gripper_width=args.gripper_width,
+            gripper=resolve_gripper(args.gripper, args.gripper_width),
             mu=args.mu,
             exclude_object_ids=args.exclude_object_id,
             method=args.method,
         )
+        outcome = transfer_mesh(service, loaded.mesh, request)
     finally:
         service.close()
     _print_json(transfer_view(outcome, loaded.watertight), args.compact)

@@ -20,11 +20,13 @@ import threading
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 import trimesh
 from sqlalchemy.orm import Session
 
+from gtp.grasps import Grasps
 from gtp.gripper import Gripper
 from gtp.knowledge import SuccessModel, shake_features
 from gtp.simulation import mass_properties
@@ -93,14 +95,25 @@ class ModelCache:
         return self._bodies[object_id]
 
 
+class PosedGrasps(Protocol):
+    """Grasps posed on a query (gtp.outcome.TransferredGrasps, gtp.robot_grasps.RobotGrasps)."""
+
+    @property
+    def grasps(self) -> Grasps: ...
+    @property
+    def pose(self) -> np.ndarray: ...
+    @property
+    def robust_quality(self) -> np.ndarray: ...
+
+
 def query_prior(
     model: SuccessModel, body: tuple[np.ndarray, float], gripper: Gripper
-) -> Callable[[object], np.ndarray]:
-    """A transfer_mesh prior: the model's success probability of each grasp as posed on the query, whose
-    centre of mass and mass are `body` (gtp.simulation.mass_properties)."""
+) -> Callable[[PosedGrasps], np.ndarray]:
+    """A transfer prior (gtp.pipeline.TransferRequest.prior): the model's success probability of each
+    grasp as posed on the query, whose centre of mass and mass are `body` (gtp.simulation.mass_properties)."""
     com, mass = body
 
-    def prior(found) -> np.ndarray:  # type: ignore[no-untyped-def]  # service.transfer.TransferredGrasps
+    def prior(found: PosedGrasps) -> np.ndarray:
         return model.predict(
             shake_features(
                 found.pose, gripper.centre_depth, gripper.max_opening, found.robust_quality,

@@ -7,9 +7,9 @@ from typing import Any
 
 import numpy as np
 
+from gtp.outcome import ORIGINS, PLANNED, TransferOutcome
 from service.store import repositories
 from service.store.models import ObjectRow, PartRow, StoredGrasp
-from service.transfer import ORIGINS, PLANNED, TransferOutcome
 
 
 def superquadric_view(sq: Any) -> dict[str, Any]:

@@ -14,8 +14,8 @@ from typing import Any
 
 import numpy as np
 
+from gtp.outcome import ADAPTED, PLANNED, TRANSFERRED, TransferOutcome
 from gtp.similarity import primitive_kind
-from service.transfer import ADAPTED, PLANNED, TRANSFERRED, TransferOutcome
 
 RETRIEVAL_KEYS = (
     "top1_category",

@@ -20,12 +20,14 @@ import numpy as np
 from tqdm import tqdm
 
 from gtp.grasps import DEFAULT_GRIPPER_WIDTH, DEFAULT_MU, plan_grasps
+from gtp.pipeline import TransferRequest
 from gtp.segmentation import score_segmentation, segment_mesh
 from gtp.similarity import primitive_kind
 from service.evaluation.loading import EvalObject
 from service.evaluation.metrics import ObjectResult, Query, result_of, summaries
 from service.evaluation.split import CATALOG, DEVELOPMENT, HELD_OUT
 from service.evaluation.views import view_of
+from service.grippers import resolve_gripper
 from service.settings import Settings
 from service.store import repositories
 from service.store.migrate import upgrade
@@ -190,10 +192,12 @@ def _query(
     bar.set_postfix_str(f"{method}: {obj.name}")
     mesh = stored.loaded[obj.name].mesh
     t0 = time.perf_counter()
-    outcome = transfer_mesh(
-        service, mesh, top_k=protocol.top_k, max_grasps=10**9, gripper_width=protocol.gripper_width,
-        mu=protocol.mu, exclude_object_ids=[stored.object_ids[obj.name]], method=method, seed=protocol.seed,
+    request = TransferRequest(
+        top_k=protocol.top_k, max_grasps=10**9, gripper=resolve_gripper(None, protocol.gripper_width),
+        mu=protocol.mu, exclude_object_ids=frozenset([stored.object_ids[obj.name]]), method=method,
+        seed=protocol.seed,
     )  # fmt: skip
+    outcome = transfer_mesh(service, mesh, request)
     query_ms = (time.perf_counter() - t0) * 1e3
     if method == _viewed_method(protocol):
         views[obj.name] = view_of(outcome, method, protocol.seed)

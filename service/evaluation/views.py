@@ -15,8 +15,8 @@ from typing import Any
 
 import numpy as np
 
+from gtp.outcome import ORIGINS, TransferOutcome
 from service.evaluation.plots import SUBSET_TAGS, load_pyplot
-from service.transfer import ORIGINS, TransferOutcome
 
 FIGURE_NAME = "parts_and_grasps.png"
 # Surface samples kept per object: about MAX_POINTS, shared between its parts by their sample

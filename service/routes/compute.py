@@ -8,6 +8,8 @@ from fastapi import APIRouter, Form, UploadFile
 
 from gtp.defaults import DEFAULT_METHOD, DEFAULT_MU
 from gtp.meshfile import LoadedMesh
+from gtp.outcome import TransferOutcome
+from gtp.pipeline import TransferRequest
 from service import transfer, usecases, views
 from service.bodies import CheckedRoute
 from service.deps import (
@@ -103,9 +105,10 @@ def transfer_upload(
     gripper_width: float | None,
     task: str | None = None,
     **fields: Any,
-) -> tuple[transfer.TransferOutcome, LoadedMesh]:
+) -> tuple[TransferOutcome, LoadedMesh]:
     """The transfer of an uploaded mesh with the fields of POST /transfer (also behind its viewer)."""
     hand = resolve_gripper(gripper, gripper_width)
     _, loaded = load_upload(svc, mesh, file_format)
     task = task.strip().lower() if task and task.strip() else None
-    return transfer.transfer_mesh(svc, loaded.mesh, gripper=hand, task=task, **fields), loaded
+    request = TransferRequest(gripper=hand, task=task, **fields)
+    return transfer.transfer_mesh(svc, loaded.mesh, request), loaded

@@ -6,7 +6,7 @@ import logging
 import threading
 from collections import OrderedDict
 from collections.abc import Iterable, Iterator, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -16,6 +16,7 @@ from sqlalchemy.orm import Session, defer, object_session, selectinload
 
 from gtp import tol
 from gtp.grasps import Grasps
+from gtp.library import LibraryPart
 from gtp.similarity import d2_counts
 from gtp.superquadric import Superquadric
 from service.grippers import gripper_of_label
@@ -464,27 +465,7 @@ def _id_ranges(blocks: Sequence[Any]) -> list[tuple[int, int]]:
     return merged
 
 
-@dataclass(frozen=True)
-class SourcePart:
-    """A stored part as transfer reads it, in plain arrays: its superquadric, surface sample and D2
-    histogram; its g grasps with (g,) int ids, (g,) object frozensets of tags and (g,) int trials and
-    successes; the part's own tags and its object's id, name and category."""
-
-    superquadric: Superquadric
-    grasps: Grasps
-    grasp_ids: np.ndarray
-    object_id: int
-    object_name: str
-    points: np.ndarray
-    d2: np.ndarray
-    category: str | None = None
-    tags: frozenset[str] = frozenset()
-    grasp_tags: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=object))
-    trials: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
-    successes: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
-
-
-def source_parts(session: Session, part_ids: Iterable[int]) -> dict[int, SourcePart]:
+def source_parts(session: Session, part_ids: Iterable[int]) -> dict[int, LibraryPart]:
     """The stored parts asked for, with their grasps, outcomes and tags, by id (absent: deleted).
 
     Plain column queries, no ORM objects: transfer reads hundreds of grasps per request.
@@ -532,7 +513,7 @@ def _source_part(
     counts: dict[int, tuple[int, int]],
     tags: dict[int, frozenset[str]],
     points: dict[int, np.ndarray],
-) -> SourcePart:
+) -> LibraryPart:
     ids = np.concatenate([_ids_of(b) for b in blocks]) if blocks else np.zeros(0, dtype=np.int64)
     # Transfer reads contacts, normals, faces and quality: the poses are not recomputed.
     records = [packing.unpack_block(b.data, poses=False) for b in blocks]
@@ -542,7 +523,7 @@ def _source_part(
     for i, g in enumerate(ids.tolist()):
         grasp_tags[i] = tags.get(g, frozenset())
     # The row has the part columns the readers of a PartRow use.
-    return SourcePart(
+    return LibraryPart(
         superquadric_of(p), stored, ids, int(p.object_id), p.name, points[int(p.id)],
         shape_distribution_of(p), p.category, frozenset(part_tags.get(int(p.id), [])), grasp_tags,
         tried[:, 0], tried[:, 1],

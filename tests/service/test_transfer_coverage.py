@@ -7,7 +7,7 @@ import pytest
 import sample_meshes as sm
 import trimesh
 
-from service.transfer import MIN_GRASPS_PER_PART, MIN_GRASPS_PER_RESPONSE
+from gtp.pipeline import MIN_GRASPS_PER_PART, MIN_GRASPS_PER_RESPONSE
 
 
 def pitcher_body(diameter: float = 0.20, height: float = 0.22, wall: float = 0.006) -> trimesh.Trimesh:
