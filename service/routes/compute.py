@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Any
+from dataclasses import dataclass
+from typing import Annotated
 
-from fastapi import APIRouter, Form, UploadFile
+from fastapi import APIRouter, Depends, Form, UploadFile
 
 from gtp.defaults import DEFAULT_METHOD, DEFAULT_MU
 from gtp.meshfile import LoadedMesh
@@ -71,9 +72,25 @@ def post_grasps(
     return {**views.plan_view(result, loaded.watertight, rank_by), "warnings": list(loaded.warnings)}
 
 
-@router.post("/transfer", response_model=TransferOut, summary="Carry stored grasps over to a new mesh")
-def post_transfer(
-    svc: Svc,
+@dataclass(frozen=True)
+class TransferForm:
+    """The form fields of POST /transfer, declared once in transfer_form (POST /transfer/view takes
+    them too)."""
+
+    mesh: UploadFile
+    file_format: str | None
+    top_k: int
+    max_grasps: int
+    gripper: str | None
+    gripper_width: float | None
+    mu: float
+    rank_by: str | None
+    exclude_object_id: list[int] | None
+    method: str
+    task: str | None
+
+
+def transfer_form(
     mesh: MeshField,
     top_k: TopKField = 3,
     max_grasps: MaxGraspsField = 100,
@@ -85,30 +102,39 @@ def post_transfer(
     method: MethodField = DEFAULT_METHOD,
     file_format: FormatField = None,
     task: TaskField = None,
-) -> dict:
-    """Grasps for the mesh carried over from the most similar stored parts, posed for the gripper."""
-    outcome, loaded = transfer_upload(
-        svc, mesh, file_format, top_k=top_k, max_grasps=max_grasps, gripper=gripper,
-        gripper_width=gripper_width, mu=mu, exclude_object_ids=exclude_object_id or (), method=method,
-        rank_by=rank_by, task=task,
+) -> TransferForm:
+    """The fields of POST /transfer, read and checked by FastAPI."""
+    return TransferForm(
+        mesh, file_format, top_k, max_grasps, gripper, gripper_width, mu, rank_by, exclude_object_id, method,
+        task,
     )  # fmt: skip
+
+
+TransferFields = Annotated[TransferForm, Depends(transfer_form)]
+
+
+@router.post("/transfer", response_model=TransferOut, summary="Carry stored grasps over to a new mesh")
+def post_transfer(svc: Svc, form: TransferFields) -> TransferOut:
+    """Grasps for the mesh carried over from the most similar stored parts, posed for the gripper."""
+    return transfer_answer(*transfer_upload(svc, form))
+
+
+def transfer_answer(outcome: TransferOutcome, loaded: LoadedMesh) -> TransferOut:
+    """A transfer's outcome as the response schema: the one mapping of POST /transfer and its viewer."""
     warnings = [*loaded.warnings, *outcome.warnings]
-    return {**views.transfer_view(outcome, loaded.watertight), "warnings": warnings}
+    return TransferOut.model_validate(
+        {**views.transfer_view(outcome, loaded.watertight), "warnings": warnings}
+    )
 
 
-def transfer_upload(
-    svc: Service,
-    mesh: UploadFile,
-    file_format: str | None,
-    *,
-    gripper: str | None,
-    gripper_width: float | None,
-    task: str | None = None,
-    **fields: Any,
-) -> tuple[TransferOutcome, LoadedMesh]:
+def transfer_upload(svc: Service, form: TransferForm) -> tuple[TransferOutcome, LoadedMesh]:
     """The transfer of an uploaded mesh with the fields of POST /transfer (also behind its viewer)."""
-    hand = resolve_gripper(gripper, gripper_width)
-    _, loaded = load_upload(svc, mesh, file_format)
-    task = task.strip().lower() if task and task.strip() else None
-    request = TransferRequest(gripper=hand, task=task, **fields)
+    hand = resolve_gripper(form.gripper, form.gripper_width)
+    _, loaded = load_upload(svc, form.mesh, form.file_format)
+    task = form.task.strip().lower() if form.task and form.task.strip() else None
+    request = TransferRequest(
+        top_k=form.top_k, max_grasps=form.max_grasps, gripper=hand, mu=form.mu,
+        exclude_object_ids=frozenset(form.exclude_object_id or ()), method=form.method, rank_by=form.rank_by,
+        task=task,
+    )  # fmt: skip
     return transfer.transfer_mesh(svc, loaded.mesh, request), loaded

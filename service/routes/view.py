@@ -15,26 +15,14 @@ from typing import Any
 from fastapi import APIRouter, Request
 from fastapi.responses import HTMLResponse
 
-from gtp.defaults import DEFAULT_METHOD, DEFAULT_MU
-from service import scene, usecases, views
+from service import scene, usecases
 from service.bodies import CheckedRoute
 from service.deps import (
     HEAVY,
-    ExcludedIds,
-    FormatField,
-    GripperField,
-    MaxGraspsField,
-    MeshField,
-    MethodField,
-    MuField,
     ObjectId,
     Svc,
-    TaskField,
-    TopKField,
-    TransferRankByField,
-    WidthField,
 )
-from service.routes.compute import transfer_upload
+from service.routes.compute import TransferFields, transfer_answer, transfer_upload
 from service.schemas import problem_responses
 
 TEMPLATES = Path(__file__).resolve().parents[1] / "templates"
@@ -132,28 +120,10 @@ def view_transfer_form(request: Request) -> HTMLResponse:
     responses=problem_responses(413, 415, 422, 503),
     dependencies=[HEAVY],
 )
-def view_transfer(
-    request: Request,
-    svc: Svc,
-    mesh: MeshField,
-    top_k: TopKField = 3,
-    max_grasps: MaxGraspsField = 100,
-    gripper: GripperField = None,
-    gripper_width: WidthField = None,
-    mu: MuField = DEFAULT_MU,
-    rank_by: TransferRankByField = None,
-    exclude_object_id: ExcludedIds = None,
-    method: MethodField = DEFAULT_METHOD,
-    file_format: FormatField = None,
-    task: TaskField = None,
-) -> HTMLResponse:
+def view_transfer(request: Request, svc: Svc, form: TransferFields) -> HTMLResponse:
     """The fields of POST /transfer; an HTML page with the query parts, matches and grasps drawn."""
-    outcome, loaded = transfer_upload(
-        svc, mesh, file_format, top_k=top_k, max_grasps=max_grasps, gripper=gripper,
-        gripper_width=gripper_width, mu=mu, exclude_object_ids=exclude_object_id or (), method=method,
-        rank_by=rank_by, task=task,
-    )  # fmt: skip
-    result = views.transfer_view(outcome, loaded.watertight)
+    outcome, loaded = transfer_upload(svc, form)
+    result = transfer_answer(outcome, loaded).model_dump()
     best = [p["matches"][0]["part_id"] for p in result["parts"] if p["matches"]]
     figure = scene.transfer_figure(
         loaded.mesh.vertices,
@@ -162,6 +132,6 @@ def view_transfer(
         result,
         usecases.parts_for_view(svc, best),
     )
-    title = f"transfer onto {mesh.filename or 'the upload'}"
+    title = f"transfer onto {form.mesh.filename or 'the upload'}"
     details = _matches_table(request, result)
     return _page(request, title, _figure_body(request, figure, TRANSFER_NOTE, details))
