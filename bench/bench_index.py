@@ -140,7 +140,7 @@ def _rss_mb() -> float:
 def measure(engine: sa.Engine, n: int, pool: np.ndarray, queries: int, rng: np.random.Generator) -> list[str]:
     from sqlalchemy.orm import Session
 
-    from service.part_index import PartIndex
+    from service.infra.part_index import PartIndex
 
     fill = populate(engine, pool, n, rng)
     old = old_loop_seconds(engine)

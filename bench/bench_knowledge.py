@@ -2,7 +2,7 @@
 
 1. Store the demo catalog (robotiq-2f85, mu 0.5, --grasps-per-part per part) in a SQLite database and
    shake-test every stored grasp --trials-per-grasp K times, each trial with its own seeded pose noise
-   (service.simulate.simulate_object: K outcomes per grasp in the database). --database FILE keeps the
+   (service.app.simulate.simulate_object: K outcomes per grasp in the database). --database FILE keeps the
    database: an existing FILE is reused as it is (nothing stored or simulated again).
 2. Queries, each answered by transfer_mesh (max_grasps --top, the service's defaults otherwise):
    - loo: each catalog object in turn, leave-one-out (exclude_object_ids=[its id]): in-sample, the
@@ -196,10 +196,10 @@ def build_database(
     with the same settings. (Service, {name: id}); the service's GTP_PRIOR is `prior`."""
     import json
 
+    from service.app.simulate import simulate_object
+    from service.app.usecases import Service, export_ply, load_demo, store_upload
     from service.settings import Settings
-    from service.simulate import simulate_object
     from service.store.migrate import upgrade
-    from service.usecases import Service, export_ply, load_demo, store_upload
 
     built_with = {"grasps_per_part": grasps_per_part, "test": repr(test), "trials": trials}
     if sibling_count:
@@ -261,7 +261,7 @@ def spread(service, object_ids: list[int], trials: int) -> None:
 def loo_queries(service, ids: dict[str, int], sibling_count: int = 0) -> list[Query]:
     """The catalog objects, and their stored siblings, as leave-one-out queries (each excludes only its own
     stored object)."""
-    from service.usecases import export_ply, read_mesh
+    from service.app.usecases import export_ply, read_mesh
 
     objects = [(o.name, o.category, o.mesh) for o in demo_catalog()] + siblings(sibling_count)
     return [
@@ -273,8 +273,8 @@ def loo_queries(service, ids: dict[str, int], sibling_count: int = 0) -> list[Qu
 def held_out_queries(service, folder: Path) -> list[Query] | None:
     """The held-out shared meshes (service.evaluation.split) as queries against the whole catalog; None
     when the folder is absent."""
+    from service.app.usecases import read_mesh
     from service.evaluation.split import HELD_OUT_MESHES
-    from service.usecases import read_mesh
 
     if not meshes_present(folder):
         skip("the held-out queries", folder)
@@ -321,7 +321,7 @@ class Fresh:
 def top_sets(
     service, query: Query, top: int, seed: int, per_part: int, prior, model=None
 ):  # -> dict of name -> found grasps (prior: a float, a function of the found grasps, or None)
-    from service.transfer import transfer_mesh
+    from service.app.transfers import transfer_mesh
 
     common = TransferRequest(
         max_grasps=top, gripper=GRIPPER, mu=MU, exclude_object_ids=query.exclude, min_grasps_per_part=per_part
@@ -359,9 +359,9 @@ def top_sets(
 
 def model_score(service, query: Query):  # -> a scorer of posed grasps, or None
     """The service's success model of the stored trials of every object the query does not exclude
-    (service.success_model, what transfer_mesh's learned prior uses), as a scorer of posed grasps."""
+    (service.app.success_model, what transfer_mesh's learned prior uses), as a scorer of posed grasps."""
     from gtp.simulation import mass_properties
-    from service.success_model import query_prior
+    from service.app.success_model import query_prior
 
     with service.db.read() as session:
         model = service.models.model(session, query.exclude)
@@ -394,7 +394,7 @@ def until_verified(query: Query, poses: np.ndarray, target: int, test: ShakeTest
 
 def time_by_transfer(service, query: Query, target: int, test: ShakeTest, seed: int, per_part: int):
     """(seconds, sim seconds, passed, simulated) to `target` verified grasps by transfer, predicted order."""
-    from service.transfer import transfer_mesh
+    from service.app.transfers import transfer_mesh
 
     start = time.perf_counter()
     outcome = transfer_mesh(service, query.mesh, TransferRequest(

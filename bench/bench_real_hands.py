@@ -46,7 +46,7 @@ def main() -> None:
 
     from fastapi.testclient import TestClient
 
-    from service.api import create_app
+    from service.api.application import create_app
     from service.settings import Settings
 
     settings = Settings(database_url=f"sqlite:///{args.out / 'bench.db'}")

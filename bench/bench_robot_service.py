@@ -31,7 +31,7 @@ DEFAULT_MESH = _common.DEFAULT_MESHES / "wt_nut_screwdriver.ply"
 
 def _ingest(service, gripper: str) -> None:  # type: ignore[no-untyped-def]
     from gtp.catalog import demo_catalog
-    from service.usecases import export_ply, read_mesh, store_object
+    from service.app.usecases import export_ply, read_mesh, store_object
 
     total = 0.0
     for item in demo_catalog():
@@ -74,10 +74,10 @@ def main() -> int:
     args: argparse.Namespace = parser.parse_args()
     from fastapi.testclient import TestClient
 
-    from service.api import create_app
+    from service.api.application import create_app
+    from service.app.usecases import Service
     from service.settings import Settings
     from service.store.migrate import upgrade
-    from service.usecases import Service
 
     print(_common.load_line())
     with tempfile.TemporaryDirectory() as folder:

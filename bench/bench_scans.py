@@ -61,10 +61,10 @@ def main() -> int:
     args = args_parser.parse_args()
     header("transfer onto scan-like meshes")
     from gtp.pipeline import TransferRequest
+    from service.app.transfers import transfer_mesh
+    from service.app.usecases import Service, export_ply, read_mesh, store_object
     from service.settings import Settings
     from service.store.migrate import upgrade
-    from service.transfer import transfer_mesh
-    from service.usecases import Service, export_ply, read_mesh, store_object
 
     url = f"sqlite:///{tempfile.mkdtemp()}/scans.db"
     upgrade(url)

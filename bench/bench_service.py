@@ -52,7 +52,7 @@ def _report(label: str, latencies: list[float], stages: list[dict]) -> float:
 
 
 def _one_mesh(service, client, path: Path, repeat: int, method: str) -> tuple[float, float]:
-    from service.mesh_cache import MeshCache
+    from service.infra.mesh_cache import MeshCache
 
     data = path.read_bytes()
     files = {"mesh": (path.name, data)}
@@ -100,10 +100,10 @@ def main() -> int:
 
     from fastapi.testclient import TestClient
 
-    from service.api import create_app
+    from service.api.application import create_app
+    from service.app.usecases import Service, load_demo
     from service.settings import Settings
     from service.store.migrate import upgrade
-    from service.usecases import Service, load_demo
 
     print(load_line("load at start"))
     with tempfile.TemporaryDirectory() as folder:

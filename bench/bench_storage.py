@@ -29,9 +29,9 @@ GRASP_TABLES = {"grasps": "id", "grasp_blocks": "first_grasp_id"}
 
 def load_demo_catalog(url: str) -> None:
     """Migrate url and store the demo catalog through the service, 64 grasps per part."""
+    from service.app.usecases import Service, load_demo
     from service.settings import Settings
     from service.store.migrate import upgrade
-    from service.usecases import Service, load_demo
 
     upgrade(url)
     service = Service.from_settings(Settings(database_url=url, grasps_per_part=64))
@@ -114,9 +114,9 @@ def table_bytes(engine: sa.Engine) -> dict[str, int]:
 
 def load_meshes(url: str, folder: Path) -> None:
     """Migrate url and store every mesh in the folder through the service, 64 grasps per part."""
+    from service.app.usecases import Service, store_upload
     from service.settings import Settings
     from service.store.migrate import upgrade
-    from service.usecases import Service, store_upload
 
     upgrade(url)
     service = Service.from_settings(Settings(database_url=url, grasps_per_part=64))

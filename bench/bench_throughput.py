@@ -83,7 +83,7 @@ def mid_mesh_bytes(path: Path | None) -> tuple[str, bytes]:
     import numpy as np
     import trimesh
 
-    from service.usecases import export_ply
+    from service.app.usecases import export_ply
 
     if path is not None:
         return path.name, path.read_bytes()
@@ -97,7 +97,7 @@ def small_meshes(n: int, seed: int = 0) -> list[bytes]:
     import numpy as np
     import trimesh
 
-    from service.usecases import export_ply
+    from service.app.usecases import export_ply
 
     rng = np.random.default_rng(seed)
     makers = [
@@ -144,9 +144,9 @@ def _measure(base: str, pid: int, name: str, data: bytes, args: argparse.Namespa
 def bench_serving(folder: str, name: str, data: bytes, args: argparse.Namespace) -> list[list[str]]:
     from serve_process import ServeProcess
 
+    from service.app.usecases import Service, load_demo
     from service.settings import Settings
     from service.store.migrate import upgrade
-    from service.usecases import Service, load_demo
 
     url = f"sqlite:///{folder}/serve.db"
     upgrade(url)
@@ -179,11 +179,11 @@ def bench_serving(folder: str, name: str, data: bytes, args: argparse.Namespace)
 def bench_ingest(folder: str, meshes: list[bytes], args: argparse.Namespace) -> list[list[str]]:
     from worker_process import WorkerProcess
 
-    from service.jobs import follow_jobs, submit_store
-    from service.queue import JobQueue
+    from service.app.store_jobs import follow_jobs, submit_store
+    from service.app.usecases import Service
+    from service.infra.queue import JobQueue
     from service.settings import Settings
     from service.store.migrate import upgrade
-    from service.usecases import Service
 
     rows = []
     for n_workers in (1, 2):

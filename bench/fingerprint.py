@@ -84,10 +84,10 @@ def main() -> int:
         return 0
 
     from gtp.pipeline import TransferRequest
+    from service.app.transfers import transfer_mesh
+    from service.app.usecases import Service, load_demo, read_mesh
     from service.settings import Settings
     from service.store.migrate import upgrade
-    from service.transfer import transfer_mesh
-    from service.usecases import Service, load_demo, read_mesh
 
     overall = hashlib.sha256()
     saved: dict[str, np.ndarray] = {}

@@ -35,7 +35,7 @@ bench/results/knowledge.md.
 SuccessModel, a ridge logistic regression of stored trials on shake_features (where the centre of mass
 sits from the grasp centre along the gripper's axes, the object's mass, width over opening, robust
 quality, quality), fitted without the query's object, is the service's prior mean of the prediction
-(GTP_PRIOR=learned, service.success_model).
+(GTP_PRIOR=learned, service.app.success_model).
 """
 
 from __future__ import annotations

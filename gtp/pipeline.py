@@ -3,7 +3,7 @@
 Read top to bottom: shortlist and rank library parts per query part, carry their grasps over, pose them
 for the hand, top up parts that got too few with grasps planned on them, and choose what to return.
 `transfer_onto` is the one entry point: the service calls it with its database as the library
-(service.transfer), and a library user with an InMemoryLibrary (gtp.library) filled from meshes:
+(service.app.transfers), and a library user with an InMemoryLibrary (gtp.library) filled from meshes:
 
     library = InMemoryLibrary()
     library.add_mesh(mug, "mug")

@@ -54,8 +54,8 @@ def _settings_problem(error: ValidationError) -> str:
     return f"the setting {name}={value!r} is not valid: {first.get('msg', 'invalid')}; fix or unset it"
 
 
-def _service(settings: Settings):  # -> service.usecases.Service
-    from service.usecases import Service
+def _service(settings: Settings):  # -> service.app.usecases.Service
+    from service.app.usecases import Service
 
     return Service.from_settings(settings)
 
@@ -145,7 +145,7 @@ _WIDTH_HELP = "largest jaw opening, metres; overrides the gripper's"
 def _serve(args: argparse.Namespace) -> int:
     import uvicorn
 
-    from service.api import create_app
+    from service.api.application import create_app
 
     settings = _settings()
     if not settings.api_key:
@@ -167,7 +167,7 @@ def _serve(args: argparse.Namespace) -> int:
         _share_cores(args.workers)
         print(banner, file=sys.stderr, flush=True)
         # Each process builds its own app from the environment (the factory), with its own pool and index.
-        factory = "service.api:create_app"
+        factory = "service.api.application:create_app"
         uvicorn.run(
             factory, factory=True, workers=args.workers, host=args.host, port=args.port, log_level=level
         )
@@ -223,7 +223,7 @@ def add_db_command(subparsers: Subparsers) -> None:
 
 # ---- demo ---------------------------------------------------------------------------------------
 def _demo(args: argparse.Namespace) -> int:
-    from service.usecases import load_demo
+    from service.app.usecases import load_demo
 
     settings = _settings()
     _ready_database(settings, create=True)
@@ -248,7 +248,7 @@ def add_demo_command(subparsers: Subparsers) -> None:
 
 # ---- recut --------------------------------------------------------------------------------------
 def _recut(args: argparse.Namespace) -> int:
-    from service.usecases import recut_stored
+    from service.app.usecases import recut_stored
 
     settings = _settings()
     _ready_database(settings, create=False)
@@ -314,8 +314,8 @@ def _ingest(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from gtp.meshfile import SUPPORTED_FORMATS
+    from service.app.usecases import sha256_of, store_upload, stored_sha256s
     from service.errors import ServiceError
-    from service.usecases import sha256_of, store_upload, stored_sha256s
 
     folder = Path(args.directory)
     if not folder.is_dir():
@@ -367,10 +367,10 @@ def _ingest_queued(settings: Settings, files: list[Path], args: argparse.Namespa
     """`gtp ingest --workers`: every mesh queued as a job, then a progress bar over the jobs."""
     from tqdm import tqdm
 
+    from service.app.store_jobs import follow_jobs, submit_store
+    from service.app.usecases import mesh_format
     from service.errors import ServiceError
-    from service.jobs import follow_jobs, submit_store
-    from service.queue import JobQueue
-    from service.usecases import mesh_format
+    from service.infra.queue import JobQueue
 
     if not settings.broker_url:
         raise CliError(
@@ -461,7 +461,7 @@ def _remote(args: argparse.Namespace, call: str, **fields: Any) -> dict[str, Any
 
 
 def _local_mesh(service: Any, args: argparse.Namespace) -> Any:  # -> gtp.meshfile.LoadedMesh
-    from service.usecases import mesh_format, read_mesh
+    from service.app.usecases import mesh_format, read_mesh
 
     path = _mesh_file(args.file)
     return read_mesh(service, path.read_bytes(), mesh_format(path.name, args.format))
@@ -488,9 +488,9 @@ def _transfer(args: argparse.Namespace) -> int:
         )
         return 0
     from gtp.pipeline import TransferRequest
-    from service.grippers import resolve_gripper
-    from service.transfer import transfer_mesh
-    from service.views import transfer_view
+    from service.api.render import transfer_view
+    from service.app.grippers import resolve_gripper
+    from service.app.transfers import transfer_mesh
 
     _mesh_file(args.file)
     settings = _settings()
@@ -523,8 +523,8 @@ def _segment(args: argparse.Namespace) -> int:
     if args.url:
         _print_json(_remote(args, "segment"), args.compact)
         return 0
-    from service.usecases import segment
-    from service.views import segment_view
+    from service.api.render import segment_view
+    from service.app.usecases import segment
 
     _mesh_file(args.file)
     service = _service(_settings())  # segmenting reads no database
@@ -544,9 +544,9 @@ def _grasps(args: argparse.Namespace) -> int:
             fields["gripper"] = args.gripper
         _print_json(_remote(args, "grasps", **fields), args.compact)
         return 0
-    from service.grippers import resolve_gripper
-    from service.usecases import plan
-    from service.views import plan_view
+    from service.api.render import plan_view
+    from service.app.grippers import resolve_gripper
+    from service.app.usecases import plan
 
     _mesh_file(args.file)
     hand = resolve_gripper(args.gripper, args.gripper_width)
@@ -620,7 +620,7 @@ def add_export_command(subparsers: Subparsers) -> None:
     suffixes = {"json": None, "moveit": None, "acronym": "h5", "graspnet": "npy"}
 
     def export(args: argparse.Namespace) -> int:
-        from service import export as exports
+        from service.app import export as exports
         from service.errors import ServiceError
 
         service = _service(Settings())
@@ -748,11 +748,11 @@ def add_eval_compare_command(subparsers: Subparsers) -> None:
 def _simulate_mesh(args: argparse.Namespace) -> int:
     """`gtp simulate --mesh FILE --poses FILE`: the trials POST /grasps/simulate runs, as its JSON answer."""
     from gtp.meshfile import MeshError, UnsupportedFormat, load_mesh
+    from service.app.grippers import resolve_gripper
+    from service.app.pose_evaluation import parse_poses
+    from service.app.simulate import simulate_poses
+    from service.app.usecases import mesh_format
     from service.errors import ServiceError
-    from service.grippers import resolve_gripper
-    from service.poses import parse_poses
-    from service.simulate import simulate_poses
-    from service.usecases import mesh_format
 
     if args.object_ids or args.all:
         raise CliError("--mesh simulates the poses of --poses on a mesh file; leave out object ids and --all")
@@ -826,8 +826,8 @@ def add_simulate_command(subparsers: Subparsers) -> None:
         from tqdm import tqdm
 
         from gtp.simulation import ShakeTest, SimulationUnavailable
-        from service.simulate import check_trials, simulate_object
-        from service.usecases import list_objects
+        from service.app.simulate import check_trials, simulate_object
+        from service.app.usecases import list_objects
 
         if not args.mu >= 0 or not (args.close_force is None or args.close_force > 0):
             raise CliError("--mu must be >= 0 and --close-force positive (newtons per finger)")
@@ -888,8 +888,8 @@ def add_simulate_command(subparsers: Subparsers) -> None:
 
 # ---- worker -------------------------------------------------------------------------------------
 def _resend_lost_jobs(settings: Settings) -> None:
-    from service.jobs import resend_lost_jobs
-    from service.queue import JobQueue
+    from service.app.store_jobs import resend_lost_jobs
+    from service.infra.queue import JobQueue
 
     service = _service(settings)
     try:
@@ -902,7 +902,7 @@ def add_worker_command(subparsers: Subparsers) -> None:
     """`gtp worker [--concurrency N]`: run queued jobs (POST /parts?async=true, gtp ingest --workers)."""
 
     def worker(args: argparse.Namespace) -> int:
-        from service.queue import run_worker
+        from service.infra.queue import run_worker
 
         settings = _settings()
         if not settings.broker_url:

@@ -138,8 +138,8 @@ class Settings(BaseSettings):
     prior: Literal["learned", "robust_quality"] = Field(
         "learned",
         description="Prior mean of a transferred grasp's predicted success: 'learned', the success model the "
-        "stored trials teach (service.success_model; robust quality until 50 tried grasps on 2 objects), or "
-        "'robust_quality', each grasp's robust quality on the query",
+        "stored trials teach (service.app.success_model; robust quality until 50 tried grasps on 2 objects), "
+        "or 'robust_quality', each grasp's robust quality on the query",
     )
     simulate: bool = Field(
         False,

@@ -12,8 +12,8 @@ import trimesh
 
 from gtp.catalog import demo_catalog
 from gtp.meshfile import SUPPORTED_FORMATS
+from service.app.usecases import export_ply
 from service.evaluation.split import CATALOG, set_of
-from service.usecases import export_ply
 
 
 @dataclass

@@ -23,16 +23,16 @@ from gtp.grasps import DEFAULT_GRIPPER_WIDTH, DEFAULT_MU, plan_grasps
 from gtp.pipeline import TransferRequest
 from gtp.segmentation import score_segmentation, segment_mesh
 from gtp.similarity import primitive_kind
+from service.app.grippers import resolve_gripper
+from service.app.transfers import transfer_mesh
+from service.app.usecases import LoadedMesh, Service, store_upload
 from service.evaluation.loading import EvalObject
 from service.evaluation.metrics import ObjectResult, Query, result_of, summaries
 from service.evaluation.split import CATALOG, DEVELOPMENT, HELD_OUT
 from service.evaluation.views import view_of
-from service.grippers import resolve_gripper
 from service.settings import Settings
 from service.store import repositories
 from service.store.migrate import upgrade
-from service.transfer import transfer_mesh
-from service.usecases import LoadedMesh, Service, store_upload
 
 ROOT = Path(__file__).resolve().parents[2]
 # Object groups the summaries are given for, in report order; "all" pools every object.

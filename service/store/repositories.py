@@ -19,7 +19,7 @@ from gtp.grasps import Grasps
 from gtp.library import LibraryPart
 from gtp.similarity import d2_counts
 from gtp.superquadric import Superquadric
-from service.grippers import gripper_of_label
+from service.app.grippers import gripper_of_label
 from service.store import meshpack, packing
 from service.store.models import (
     CounterRow,
@@ -53,7 +53,7 @@ class NewPart:
     occupancy      : (N_BYTES,) uint8 packed occupancy bits
     pose           : (k, 4, 4) float mesh_from_gripper poses of the grasps, or None (not stored)
     robust_quality : (k,) float, clearance : (k,) float, or None
-    gripper        : the label of the gripper the grasps were planned for (service.grippers.gripper_label)
+    gripper        : the label of the gripper the grasps were planned for (service.app.grippers.gripper_label)
     """
 
     index: int

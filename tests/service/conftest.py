@@ -15,7 +15,7 @@ import pytest
 import sqlalchemy as sa
 from sample_meshes import capsule, export
 
-from service.api import create_app
+from service.api.application import create_app
 from service.settings import Settings
 from service.store.migrate import upgrade
 
@@ -101,7 +101,7 @@ def segment_calls(monkeypatch) -> list[int]:
     """One entry per segmentation the service runs: segment_mesh counted where the query-mesh cache
     (which every segmenting path goes through) looks it up."""
     import gtp.segmentation
-    import service.mesh_cache
+    import service.infra.mesh_cache
 
     calls: list[int] = []
     real = gtp.segmentation.segment_mesh
@@ -110,5 +110,5 @@ def segment_calls(monkeypatch) -> list[int]:
         calls.append(1)
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(service.mesh_cache, "segment_mesh", counting)
+    monkeypatch.setattr(service.infra.mesh_cache, "segment_mesh", counting)
     return calls

@@ -9,8 +9,8 @@ import trimesh
 def store_meshes(url: str, *meshes: tuple[str, trimesh.Trimesh]) -> list[int]:
     """The ids of the objects stored through the service from the (name, mesh) pairs, as STL uploads
     (4 grasps per part), in a database already migrated."""
+    from service.app.usecases import Service, store_upload
     from service.settings import Settings
-    from service.usecases import Service, store_upload
 
     service = Service.from_settings(Settings(database_url=url, grasps_per_part=4))
     try:

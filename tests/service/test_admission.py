@@ -13,7 +13,7 @@ import sqlalchemy as sa
 from hostile_inputs import box, export, soup
 from sample_meshes import capsule
 
-from service.api import create_app
+from service.api.application import create_app
 from service.settings import Settings
 
 PROBLEM = "application/problem+json"

@@ -350,7 +350,7 @@ def test_a_source_part_tagged_avoid_gives_no_grasps(client) -> None:
 )
 def test_the_demo_catalog_comes_tagged_with_its_part_names_and_task_picks_them(make_client) -> None:
     from gtp.catalog import screwdriver
-    from service.usecases import load_demo
+    from service.app.usecases import load_demo
 
     client = make_client(grasps_per_part=8)
     stored = {s.row.name: s.row.id for s in load_demo(client.app.state.service)}
@@ -368,7 +368,7 @@ def test_the_demo_catalog_comes_tagged_with_its_part_names_and_task_picks_them(m
 
 
 def test_gtp_demo_tags_an_untagged_stored_demo_object_but_keeps_tags_a_user_set(make_client) -> None:
-    from service.usecases import load_demo
+    from service.app.usecases import load_demo
 
     client = make_client(grasps_per_part=4)
     service = client.app.state.service

@@ -7,8 +7,8 @@ import sample_meshes as sm
 
 from gtp.carry import water_fill
 from gtp.pipeline import TransferRequest
-from service.transfer import transfer_mesh
-from service.usecases import read_mesh
+from service.app.transfers import transfer_mesh
+from service.app.usecases import read_mesh
 
 
 def test_shares_are_equal_and_a_short_source_passes_its_rest_on() -> None:

@@ -81,12 +81,12 @@ def test_ingest_creates_and_migrates_a_new_database(monkeypatch, tmp_path, capsy
 
 
 def test_demo_migrates_an_unmigrated_database_first(monkeypatch, tmp_path, capsys) -> None:
-    import service.usecases
+    import service.app.usecases
 
     (tmp_path / "gtp.db").write_bytes(b"")
     monkeypatch.setenv("GTP_DATABASE_URL", f"sqlite:///{tmp_path / 'gtp.db'}")
     seen = []
-    monkeypatch.setattr(service.usecases, "load_demo", lambda svc, gripper=None: seen.append(svc) or [])
+    monkeypatch.setattr(service.app.usecases, "load_demo", lambda svc, gripper=None: seen.append(svc) or [])
     assert main(["demo"]) == 0
     assert "applied pending migrations" in capsys.readouterr().err
     assert len(seen) == 1

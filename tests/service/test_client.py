@@ -14,7 +14,7 @@ from browser import serving
 
 from gtp.client import Client, GtpError, GtpWarning, ObjectDetail, Transfer
 from gtp.superquadric import Superquadric
-from service.api import create_app
+from service.api.application import create_app
 from service.cli import main
 from service.settings import Settings
 

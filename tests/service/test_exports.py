@@ -15,8 +15,8 @@ import trimesh
 
 from gtp.gripper import FRANKA, PRESETS, ROBOTIQ_2F85
 from gtp.hand import hand_of
+from service.app.export import hand_posture
 from service.cli import main
-from service.export import hand_posture
 
 
 def store(client, name: str, gripper: str, mesh: trimesh.Trimesh | None = None, fmt: str = "stl") -> dict:

@@ -135,7 +135,7 @@ def test_a_job_reads_its_times_the_same_way_in_every_answer(queue_client, start_
 def test_a_running_job_shows_each_stage_on_get_jobs(queue_client, capsule_stl, monkeypatch) -> None:
     # Polling a worker from outside races it (a small job can end between two polls on a loaded machine),
     # so the job runs here, as a worker runs it, and GET /jobs is read right after each progress write.
-    from service import jobs
+    from service.app import store_jobs as jobs
 
     job = _post_async(queue_client, capsule_stl, "capsule", grasps_per_part="8").json()["job"]
     seen: list[tuple[str, str, float]] = []

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import sample_meshes as sm
 
-from service.mesh_cache import MeshCache
+from service.infra.mesh_cache import MeshCache
 
 
 def test_a_repeated_transfer_is_segmented_once_and_answers_the_same(make_client, segment_calls) -> None:
@@ -98,7 +98,7 @@ def _helper_up(timeout_s: float = 120.0) -> None:
     """Wait until the helper process has started and warmed up (it starts on the first large mesh)."""
     import time
 
-    from service.mesh_cache import _HELPER
+    from service.infra.mesh_cache import _HELPER
 
     deadline = time.monotonic() + timeout_s
     while not _HELPER.try_acquire():
@@ -157,7 +157,7 @@ def test_a_helper_that_dies_loses_nothing_and_is_replaced() -> None:
     import os
     import signal
 
-    from service.mesh_cache import _HELPER
+    from service.infra.mesh_cache import _HELPER
 
     mesh = sm.dumbbell()
     alone = MeshCache(0).prepare(mesh, 0)
@@ -186,7 +186,7 @@ def test_a_script_without_a_main_guard_is_not_run_again_by_the_helper(tmp_path) 
         "import sys, time\n"
         f"sys.path.insert(0, {str(Path(__file__).parent)!r})\n"
         "import sample_meshes as sm\n"
-        "from service.mesh_cache import MeshCache, _HELPER\n"
+        "from service.infra.mesh_cache import MeshCache, _HELPER\n"
         f"open({str(marker)!r}, 'a').write('run\\n')\n"
         "cache = MeshCache(0, helper_faces=1)\n"
         "cache.prepare(sm.dumbbell(), 0)\n"
@@ -203,7 +203,7 @@ def test_a_script_without_a_main_guard_is_not_run_again_by_the_helper(tmp_path) 
 def test_without_an_interpreter_to_start_the_helper_every_mesh_is_prepared_in_process(monkeypatch) -> None:
     import sys
 
-    from service.helper import Helper
+    from service.infra.helper import Helper
 
     monkeypatch.setattr(sys, "executable", "/nonexistent/python")
     helper = Helper()
@@ -212,7 +212,7 @@ def test_without_an_interpreter_to_start_the_helper_every_mesh_is_prepared_in_pr
 
 
 def test_a_request_that_fails_while_the_helper_works_leaves_no_answer_for_the_next(monkeypatch) -> None:
-    import service.mesh_cache as mc
+    import service.infra.mesh_cache as mc
 
     mesh, other = sm.dumbbell(), sm.capsule()
     cache = MeshCache(0, helper_faces=1)

@@ -6,7 +6,7 @@ import numpy as np
 import sample_meshes as sm
 
 from gtp.similarity import N_BYTES
-from service.part_index import PartIndex
+from service.infra.part_index import PartIndex
 
 
 def _same(a, b) -> bool:  # type: ignore[no-untyped-def]

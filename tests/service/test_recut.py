@@ -9,13 +9,13 @@ import sample_meshes as sm
 import sqlalchemy as sa
 import trimesh
 
-import service.usecases as usecases
+import service.app.usecases as usecases
 from gtp.segmentation import Part, Segmentation, segment_mesh
+from service.app.usecases import Service, recut_stored
 from service.cli import main
 from service.settings import Settings
 from service.store import packing, repositories
 from service.store.migrate import upgrade
-from service.usecases import Service, recut_stored
 
 
 def _one_part(service: Service, mesh: trimesh.Trimesh) -> Segmentation:

@@ -13,11 +13,11 @@ import sqlalchemy as sa
 from alembic import command
 from sqlalchemy.orm import Session
 
+from service.app.usecases import Service, delete_object
 from service.settings import Settings
 from service.store import packing, repositories
 from service.store.db import make_engine
 from service.store.migrate import alembic_config, upgrade
-from service.usecases import Service, delete_object
 
 MESHES = (("dumbbell", sm.dumbbell()), ("capsule", sm.capsule()))
 

@@ -14,7 +14,7 @@ import schemathesis
 from hypothesis import HealthCheck, settings
 from schemathesis.checks import not_a_server_error
 
-from service.api import create_app
+from service.api.application import create_app
 from service.settings import Settings
 
 EXAMPLES = int(os.environ.get("GTP_SCHEMATHESIS_EXAMPLES", "10"))

@@ -6,10 +6,10 @@ import pytest
 import sample_meshes as sm
 import sqlalchemy as sa
 
+from service.app.usecases import Service, read_mesh, store_object
 from service.cli import main
 from service.settings import Settings
 from service.store.models import OutcomeRow
-from service.usecases import Service, read_mesh, store_object
 
 pytest.importorskip(
     "pybullet",
@@ -93,7 +93,7 @@ NOISE = ["--pose-noise-mm", "8", "--pose-noise-deg", "8"]
 def test_gtp_simulate_trials_records_k_outcomes_per_grasp_and_repeats_for_a_seed(
     clean_database, monkeypatch, capsys
 ) -> None:
-    from service.simulate import simulate_object
+    from service.app.simulate import simulate_object
 
     service = Service.from_settings(Settings(database_url=clean_database))
     object_id = store_box(service)

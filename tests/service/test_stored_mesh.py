@@ -16,11 +16,11 @@ from sqlalchemy.orm import Session
 
 from gtp.meshfile import for_storage, in_storage_form, load_mesh
 from gtp.segmentation import segment_mesh
+from service.app.usecases import Service, store_upload
 from service.settings import Settings
 from service.store import repositories
 from service.store.meshpack import pack_mesh, unpack_mesh
 from service.store.migrate import alembic_config, upgrade
-from service.usecases import Service, store_upload
 from tests.meshes import example_mesh
 
 

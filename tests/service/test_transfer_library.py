@@ -8,8 +8,8 @@ import sample_meshes as sm
 
 from gtp.library import InMemoryLibrary
 from gtp.pipeline import QueryMesh, TransferRequest, transfer_onto
-from service.transfer import StoredLibrary, transfer_mesh
-from service.usecases import read_mesh
+from service.app.transfers import StoredLibrary, transfer_mesh
+from service.app.usecases import read_mesh
 
 
 def test_the_stored_parts_in_memory_give_the_answer_post_transfer_gives(make_client) -> None:

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import sample_meshes as sm
 
-from service import scene
+from service.api import scene
 
 
 def _figure(html: str) -> dict:

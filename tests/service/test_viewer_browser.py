@@ -31,9 +31,9 @@ def site(database_url: str, tmp_path_factory: pytest.TempPathFactory):  # type: 
     from fastapi.testclient import TestClient
 
     from gtp.catalog import mug, screwdriver
-    from service.api import create_app
+    from service.api.application import create_app
+    from service.app.usecases import export_ply
     from service.settings import Settings
-    from service.usecases import export_ply
 
     engine = sa.create_engine(database_url)
     with engine.begin() as connection:

@@ -29,7 +29,7 @@ from alembic import op
 
 # The store's codec reads every format version it has written (the header's version byte).
 from gtp import tol
-from service.grippers import gripper_of_label
+from service.app.grippers import gripper_of_label
 from service.store.packing import GRASP_RECORD, pack_block, unpack_block
 
 revision = "0007"

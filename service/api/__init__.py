@@ -1,0 +1,1 @@
+"""The HTTP face: the app, routes, request checks, response schemas and problem rendering."""
