@@ -248,7 +248,7 @@ def add_demo_command(subparsers: Subparsers) -> None:
 
 # ---- recut --------------------------------------------------------------------------------------
 def _recut(args: argparse.Namespace) -> int:
-    from service.app.usecases import recut_stored
+    from service.app.recut import recut_stored
 
     settings = _settings()
     _ready_database(settings, create=False)

@@ -11,7 +11,8 @@ import trimesh
 
 import service.app.usecases as usecases
 from gtp.segmentation import Part, Segmentation, segment_mesh
-from service.app.usecases import Service, recut_stored
+from service.app.recut import recut_stored
+from service.app.usecases import Service
 from service.cli import main
 from service.settings import Settings
 from service.store import packing, repositories
