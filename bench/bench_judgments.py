@@ -94,10 +94,10 @@ def load(folder: Path) -> tuple[trimesh.Trimesh, bytes, np.ndarray, np.ndarray, 
 def bench_service(mesh: trimesh.Trimesh, data: bytes, labels: np.ndarray, mu: float) -> None:
     from fastapi.testclient import TestClient
 
-    from service.api import create_app
+    from service.api.application import create_app
+    from service.app.usecases import Service
     from service.settings import Settings
     from service.store.migrate import upgrade
-    from service.usecases import Service
 
     with tempfile.TemporaryDirectory() as folder:
         url = f"sqlite:///{folder}/judgments.db"

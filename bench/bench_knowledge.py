@@ -2,7 +2,7 @@
 
 1. Store the demo catalog (robotiq-2f85, mu 0.5, --grasps-per-part per part) in a SQLite database and
    shake-test every stored grasp --trials-per-grasp K times, each trial with its own seeded pose noise
-   (service.simulate.simulate_object: K outcomes per grasp in the database). --database FILE keeps the
+   (service.app.simulate.simulate_object: K outcomes per grasp in the database). --database FILE keeps the
    database: an existing FILE is reused as it is (nothing stored or simulated again).
 2. Queries, each answered by transfer_mesh (max_grasps --top, the service's defaults otherwise):
    - loo: each catalog object in turn, leave-one-out (exclude_object_ids=[its id]): in-sample, the
@@ -19,7 +19,7 @@
    errors: by trial (binomial, sqrt(p(1-p)/trials)) and by grasp (sd of the per-grasp rates / sqrt(grasps),
    the honest one: a grasp's F trials are not independent evidence about the ranking). Also how often the
    best-predicted grasp came from another category than the query's. With --prior learned (the service's
-   default prior), transfer_mesh ranks by predicted_success over its pool (service.transfer.POOL_CARRIED:
+   default prior), transfer_mesh ranks by predicted_success over its pool (gtp.pipeline.POOL_CARRIED:
    the carried grasps and 40 grasps planned on the whole query, all rated by the learned model), and three
    more sets: the model's top N of 2N planned grasps ("planned, model"), the transfer's top N with the
    model as prior and the sources' outcomes counted, never pooled ("sources counted", the service before
@@ -45,7 +45,7 @@ import csv
 import hashlib
 import tempfile
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -56,12 +56,13 @@ from _common import header, load_line, meshes_present, parser, skip, table
 from gtp.catalog import demo_catalog
 from gtp.gripper import ROBOTIQ_2F85
 from gtp.knowledge import predicted_success
+from gtp.outcome import PLANNED
+from gtp.pipeline import MIN_GRASPS_PER_PART, TransferRequest
 from gtp.poses import CollisionChecker
 from gtp.rays import RayCaster
 from gtp.robot_grasps import plan_robot_grasps
 from gtp.robust import RobustModel
 from gtp.simulation import ShakeTest, simulate_grasps
-from service.transfer import MIN_GRASPS_PER_PART, PLANNED
 
 MU = 0.5
 GRIPPER = ROBOTIQ_2F85
@@ -195,10 +196,10 @@ def build_database(
     with the same settings. (Service, {name: id}); the service's GTP_PRIOR is `prior`."""
     import json
 
+    from service.app.simulate import simulate_object
+    from service.app.usecases import Service, export_ply, load_demo, store_upload
     from service.settings import Settings
-    from service.simulate import simulate_object
     from service.store.migrate import upgrade
-    from service.usecases import Service, export_ply, load_demo, store_upload
 
     built_with = {"grasps_per_part": grasps_per_part, "test": repr(test), "trials": trials}
     if sibling_count:
@@ -260,7 +261,7 @@ def spread(service, object_ids: list[int], trials: int) -> None:
 def loo_queries(service, ids: dict[str, int], sibling_count: int = 0) -> list[Query]:
     """The catalog objects, and their stored siblings, as leave-one-out queries (each excludes only its own
     stored object)."""
-    from service.usecases import export_ply, read_mesh
+    from service.app.usecases import export_ply, read_mesh
 
     objects = [(o.name, o.category, o.mesh) for o in demo_catalog()] + siblings(sibling_count)
     return [
@@ -272,8 +273,8 @@ def loo_queries(service, ids: dict[str, int], sibling_count: int = 0) -> list[Qu
 def held_out_queries(service, folder: Path) -> list[Query] | None:
     """The held-out shared meshes (service.evaluation.split) as queries against the whole catalog; None
     when the folder is absent."""
+    from service.app.usecases import read_mesh
     from service.evaluation.split import HELD_OUT_MESHES
-    from service.usecases import read_mesh
 
     if not meshes_present(folder):
         skip("the held-out queries", folder)
@@ -320,14 +321,15 @@ class Fresh:
 def top_sets(
     service, query: Query, top: int, seed: int, per_part: int, prior, model=None
 ):  # -> dict of name -> found grasps (prior: a float, a function of the found grasps, or None)
-    from service.transfer import transfer_mesh
+    from service.app.transfers import transfer_mesh
 
-    common = dict(
-        max_grasps=top, gripper=GRIPPER.name, mu=MU, exclude_object_ids=query.exclude,
-        min_grasps_per_part=per_part,
-    )  # fmt: skip
-    by_predicted = transfer_mesh(service, query.mesh, rank_by="predicted_success", prior=prior, **common)
-    by_quality = transfer_mesh(service, query.mesh, rank_by="quality", **common)
+    common = TransferRequest(
+        max_grasps=top, gripper=GRIPPER, mu=MU, exclude_object_ids=query.exclude, min_grasps_per_part=per_part
+    )
+    by_predicted = transfer_mesh(
+        service, query.mesh, replace(common, rank_by="predicted_success", prior=prior)
+    )
+    by_quality = transfer_mesh(service, query.mesh, replace(common, rank_by="quality"))
     planned = plan_robot_grasps(query.mesh, top, GRIPPER, MU, rng=np.random.default_rng(300 + seed))
     sets = {"predicted": by_predicted, "quality": by_quality, "planned": planned.grasps}
     if model is not None:
@@ -340,12 +342,13 @@ def top_sets(
         # The service's ranking before its pool: the transfer's top N by predicted success with the model
         # as prior and the sources' outcomes counted too (a prior given as a function is never pooled).
         sets["sources counted"] = transfer_mesh(
-            service, query.mesh, rank_by="predicted_success", prior=model, source_weight=1.0, **common
+            service, query.mesh, replace(common, rank_by="predicted_success", prior=model, source_weight=1.0)
         )
         # The pool as this bench built it before the service did (the seventh set): the N best by the model
         # alone of the transfer's 5N best (model alone) and the same 2N planned grasps as above.
-        by_model = transfer_mesh(service, query.mesh, rank_by="predicted_success", prior=model,
-                                 source_weight=0.0, **{**common, "max_grasps": 5 * top})  # fmt: skip
+        by_model = transfer_mesh(service, query.mesh, replace(
+            common, rank_by="predicted_success", prior=model, source_weight=0.0, max_grasps=5 * top
+        ))  # fmt: skip
         none = np.zeros(len(more))
         planned_predicted = predicted_success(more.robust_quality, none, none, none, model(more))
         predicted = np.concatenate([by_model.predicted_success, planned_predicted])
@@ -356,9 +359,9 @@ def top_sets(
 
 def model_score(service, query: Query):  # -> a scorer of posed grasps, or None
     """The service's success model of the stored trials of every object the query does not exclude
-    (service.success_model, what transfer_mesh's learned prior uses), as a scorer of posed grasps."""
+    (service.app.success_model, what transfer_mesh's learned prior uses), as a scorer of posed grasps."""
     from gtp.simulation import mass_properties
-    from service.success_model import query_prior
+    from service.app.success_model import query_prior
 
     with service.db.read() as session:
         model = service.models.model(session, query.exclude)
@@ -391,13 +394,13 @@ def until_verified(query: Query, poses: np.ndarray, target: int, test: ShakeTest
 
 def time_by_transfer(service, query: Query, target: int, test: ShakeTest, seed: int, per_part: int):
     """(seconds, sim seconds, passed, simulated) to `target` verified grasps by transfer, predicted order."""
-    from service.transfer import transfer_mesh
+    from service.app.transfers import transfer_mesh
 
     start = time.perf_counter()
-    outcome = transfer_mesh(
-        service, query.mesh, max_grasps=100, gripper=GRIPPER.name, mu=MU,
-        exclude_object_ids=query.exclude, rank_by="predicted_success", min_grasps_per_part=per_part,
-    )  # fmt: skip
+    outcome = transfer_mesh(service, query.mesh, TransferRequest(
+        max_grasps=100, gripper=GRIPPER, mu=MU, exclude_object_ids=query.exclude,
+        rank_by="predicted_success", min_grasps_per_part=per_part,
+    ))  # fmt: skip
     rng = np.random.default_rng([2000, seed])
     passed, simulated, sim = until_verified(query, outcome.pose, target, test, rng)
     return time.perf_counter() - start, sim, passed, simulated

@@ -1,7 +1,7 @@
 """Grasps from single depth views of the development meshes standing on a table (issue 32's measurement).
 
 Each mesh is put in its most likely resting pose on a table (z = 0) and seen by a 640 x 480 camera
-(gtp.render.standard_view: 0.45 m or 2.2 object sizes away, raised 30-60 degrees, views 70 degrees
+(gtp.depth_render.standard_view: 0.45 m or 2.2 object sizes away, raised 30-60 degrees, views 70 degrees
 apart) with 1 mm depth noise. Each view goes in twice, as a point file (binary PLY of the depth image's
 points) and as a depth image (16-bit millimetre PNG with intrinsics and extrinsics), through the same
 steps as POST /grasps: read, gtp.partial.observe, gtp.partial.plan_partial_grasps. Per view:
@@ -25,11 +25,11 @@ import time
 import numpy as np  # noqa: E402
 from _common import REPO, header, load_mesh, parser, table
 
+from gtp.depth_render import TABLE_PLANE, on_table, standard_view  # noqa: E402
 from gtp.partial import observe, plan_partial_grasps  # noqa: E402
 from gtp.pointfile import depth_to_points, read_cloud, read_depth, write_ply_points, write_png16  # noqa: E402
 from gtp.poses import CollisionChecker  # noqa: E402
 from gtp.rays import RayCaster  # noqa: E402
-from gtp.render import TABLE_PLANE, on_table, standard_view  # noqa: E402
 from gtp.robot_grasps import evaluate_poses, plan_robot_grasps  # noqa: E402
 
 # The meshes the partial-view settings were tuned on (looked at while choosing them) and the ones that

@@ -442,6 +442,42 @@ def observe(
     viewpoint = np.zeros(3) if viewpoint is None else np.asarray(viewpoint, dtype=np.float64).reshape(3)
     if not np.all(np.isfinite(viewpoint)):
         raise CloudError("viewpoint must be three finite numbers [x, y, z]")
+    plane = _view_plane(points, viewpoint, support_plane, params)
+    t1 = time.perf_counter()
+    timing["plane"] = (t1 - t0) * 1e3
+    raw_object, obstacles, clusters = _object_cluster(points, plane, params)
+    t2 = time.perf_counter()
+    timing["object"] = (t2 - t1) * 1e3
+    surface = _observed_surface(points, raw_object, viewpoint, params)
+    t3 = time.perf_counter()
+    timing["surface"] = (t3 - t2) * 1e3
+    parts, part_labels, mirrored = _view_parts(surface, plane, params)
+    t4 = time.perf_counter()
+    timing["parts"] = (t4 - t3) * 1e3
+    mesh, n_observed = _completed_mesh(surface, parts, plane, viewpoint, params)
+    timing["completion"] = (time.perf_counter() - t4) * 1e3
+    return PartialView(
+        points=points,
+        plane=plane,
+        object_points=surface.object_points,
+        object_normals=surface.normals,
+        obstacle_points=obstacles,
+        viewpoint=viewpoint,
+        parts=tuple(parts),
+        part_labels=part_labels,
+        mesh=mesh,
+        n_observed=n_observed,
+        clusters=clusters,
+        mirrored=mirrored is not None,
+        raw_object_points=raw_object,
+        timing_ms=timing,
+    )
+
+
+def _view_plane(
+    points: np.ndarray, viewpoint: np.ndarray, support_plane: np.ndarray | None, params: PartialParams
+) -> np.ndarray:
+    """The support plane given (checked) or found, with the camera on the object's side of it."""
     if support_plane is not None:
         plane = check_plane(support_plane)
     else:
@@ -451,8 +487,13 @@ def observe(
             "the viewpoint is under the support plane: the plane's normal (a, b, c) must point to the "
             "object's side, and the camera must look at the object from that side"
         )
-    t1 = time.perf_counter()
-    timing["plane"] = (t1 - t0) * 1e3
+    return plane
+
+
+def _object_cluster(
+    points: np.ndarray, plane: np.ndarray, params: PartialParams
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """The points of the largest cluster over the plane, the other clusters' points, the cluster count."""
     height = points @ plane[:3] + plane[3]
     over = height > params.above
     if not over.any():
@@ -470,12 +511,27 @@ def observe(
             "largest cluster): move the camera closer or check the units"
         )
     point_label = labels[voxel_of]
-    raw_object = above[point_label == 0]
-    obstacles = above[point_label != 0]
-    t2 = time.perf_counter()
-    timing["object"] = (t2 - t1) * 1e3
+    return above[point_label == 0], above[point_label != 0], clusters
 
-    # range image of the object (pixels about `voxel` wide at the object's distance)
+
+@dataclass(frozen=True)
+class _Surface:
+    """The object's observed surface: its range image, per pixel depth and validity, what the camera saw
+    along each pixel, the surface's points, faces (turned to the camera) and normals."""
+
+    image: _RangeImage
+    pixel_depth: np.ndarray
+    valid: np.ndarray
+    seen: np.ndarray
+    object_points: np.ndarray
+    faces: np.ndarray
+    normals: np.ndarray
+
+
+def _observed_surface(
+    points: np.ndarray, raw_object: np.ndarray, viewpoint: np.ndarray, params: PartialParams
+) -> _Surface:
+    """The range image of the object (pixels about `voxel` wide at the object's distance) as a surface."""
     image = _range_image(raw_object, viewpoint, params.voxel, grow=1.0)
     pixel_points, pixel_depth = _pixel_points(image, raw_object, params.carve_margin)
     valid = np.isfinite(pixel_depth)
@@ -493,13 +549,18 @@ def observe(
     face_normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     flip = np.einsum("ij,ij->i", face_normal, viewpoint - tri.mean(axis=1)) < 0
     faces[flip] = faces[flip][:, ::-1]
-    t3 = time.perf_counter()
-    timing["surface"] = (t3 - t2) * 1e3
+    return _Surface(image, pixel_depth, valid, seen, object_points, faces, normals)
 
-    # completion
+
+def _view_parts(
+    surface: _Surface, plane: np.ndarray, params: PartialParams
+) -> tuple[list[Superquadric], np.ndarray, np.ndarray | None]:
+    """The observed points cut into superquadric parts (each grown to enclose its points), the part of
+    every observed point, and the mirrored points when mirroring is on."""
+    object_points = surface.object_points
     mirrored = None
     if params.mirror:
-        mirrored, _ = _mirror(object_points, image, seen, plane, params.carve_margin)
+        mirrored, _ = _mirror(object_points, surface.image, surface.seen, plane, params.carve_margin)
     cloud = object_points if mirrored is None else np.concatenate((object_points, mirrored))
     rng = np.random.default_rng(params.seed)
     if len(cloud) > params.segment_points:
@@ -521,10 +582,20 @@ def observe(
         elif len(members):
             parts.append(_fallback_superquadric(members))
     nearest_part = cKDTree(cloud[pick]).query(object_points)[1]
-    part_labels = seg_labels[nearest_part]
-    t4 = time.perf_counter()
-    timing["parts"] = (t4 - t3) * 1e3
+    return parts, seg_labels[nearest_part], mirrored
 
+
+def _completed_mesh(
+    surface: _Surface,
+    parts: list[Superquadric],
+    plane: np.ndarray,
+    viewpoint: np.ndarray,
+    params: PartialParams,
+) -> tuple[trimesh.Trimesh, int]:
+    """The observed surface plus the parts' surfaces where the camera could not see, and how many of the
+    mesh's faces are observed ones (they come first)."""
+    image, seen, valid, pixel_depth = surface.image, surface.seen, surface.valid, surface.pixel_depth
+    object_points, faces = surface.object_points, surface.faces
     sq_vertices, sq_faces = _union_surfaces(parts, params.sq_resolution)
     row, col, depth = image.project(sq_vertices)
     ok = row >= 0
@@ -556,27 +627,9 @@ def observe(
     vertices = np.concatenate((object_points, sq_vertices[used_sq]))
     all_faces = np.concatenate((faces, renumber[sq_faces].reshape(-1, 3) + len(object_points)))
     mesh = trimesh.Trimesh(vertices, all_faces, process=False)
-    area = mesh.area_faces
-    good = area > 1e-12
+    good = mesh.area_faces > 1e-12
     n_observed = int(good[: len(faces)].sum())
-    mesh = trimesh.Trimesh(vertices, all_faces[good], process=False)
-    timing["completion"] = (time.perf_counter() - t4) * 1e3
-    return PartialView(
-        points=points,
-        plane=plane,
-        object_points=object_points,
-        object_normals=normals,
-        obstacle_points=obstacles,
-        viewpoint=viewpoint,
-        parts=tuple(parts),
-        part_labels=part_labels,
-        mesh=mesh,
-        n_observed=n_observed,
-        clusters=clusters,
-        mirrored=mirrored is not None,
-        raw_object_points=raw_object,
-        timing_ms=timing,
-    )
+    return trimesh.Trimesh(vertices, all_faces[good], process=False), n_observed
 
 
 # ---- planning ---------------------------------------------------------------------------------------

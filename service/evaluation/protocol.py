@@ -20,8 +20,12 @@ import numpy as np
 from tqdm import tqdm
 
 from gtp.grasps import DEFAULT_GRIPPER_WIDTH, DEFAULT_MU, plan_grasps
+from gtp.pipeline import TransferRequest
 from gtp.segmentation import score_segmentation, segment_mesh
 from gtp.similarity import primitive_kind
+from service.app.grippers import resolve_gripper
+from service.app.transfers import transfer_mesh
+from service.app.usecases import LoadedMesh, Service, store_upload
 from service.evaluation.loading import EvalObject
 from service.evaluation.metrics import ObjectResult, Query, result_of, summaries
 from service.evaluation.split import CATALOG, DEVELOPMENT, HELD_OUT
@@ -29,8 +33,6 @@ from service.evaluation.views import view_of
 from service.settings import Settings
 from service.store import repositories
 from service.store.migrate import upgrade
-from service.transfer import transfer_mesh
-from service.usecases import LoadedMesh, Service, store_upload
 
 ROOT = Path(__file__).resolve().parents[2]
 # Object groups the summaries are given for, in report order; "all" pools every object.
@@ -190,10 +192,12 @@ def _query(
     bar.set_postfix_str(f"{method}: {obj.name}")
     mesh = stored.loaded[obj.name].mesh
     t0 = time.perf_counter()
-    outcome = transfer_mesh(
-        service, mesh, top_k=protocol.top_k, max_grasps=10**9, gripper_width=protocol.gripper_width,
-        mu=protocol.mu, exclude_object_ids=[stored.object_ids[obj.name]], method=method, seed=protocol.seed,
+    request = TransferRequest(
+        top_k=protocol.top_k, max_grasps=10**9, gripper=resolve_gripper(None, protocol.gripper_width),
+        mu=protocol.mu, exclude_object_ids=frozenset([stored.object_ids[obj.name]]), method=method,
+        seed=protocol.seed,
     )  # fmt: skip
+    outcome = transfer_mesh(service, mesh, request)
     query_ms = (time.perf_counter() - t0) * 1e3
     if method == _viewed_method(protocol):
         views[obj.name] = view_of(outcome, method, protocol.seed)

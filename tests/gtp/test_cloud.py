@@ -9,6 +9,14 @@ import numpy as np
 import pytest
 import trimesh
 
+from gtp.depth_render import (
+    DEFAULT_INTRINSICS,
+    TABLE_PLANE,
+    on_table,
+    orbit_camera,
+    render_depth,
+    standard_view,
+)
 from gtp.partial import PartialParams, observe, plan_partial_grasps
 from gtp.pointfile import (
     CloudError,
@@ -21,7 +29,6 @@ from gtp.pointfile import (
 )
 from gtp.poses import CollisionChecker
 from gtp.rays import RayCaster
-from gtp.render import DEFAULT_INTRINSICS, TABLE_PLANE, on_table, orbit_camera, render_depth, standard_view
 from gtp.robot_grasps import evaluate_poses
 from tests.meshes import example_mesh
 

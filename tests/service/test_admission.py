@@ -13,8 +13,8 @@ import sqlalchemy as sa
 from hostile_inputs import box, export, soup
 from sample_meshes import capsule
 
-from service.admission import Admission, HeavyRequests, heap_trimmer
-from service.api import create_app
+from service.api.application import create_app
+from service.infra.admission import Admission, HeavyRequests, heap_trimmer
 from service.settings import Settings
 
 PROBLEM = "application/problem+json"

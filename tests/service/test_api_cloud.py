@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 import trimesh
 
+from gtp.depth_render import on_table, standard_view
 from gtp.pointfile import write_ply_points, write_png16
 from gtp.rays import RayCaster
-from gtp.render import on_table, standard_view
 
 # The repository's real meshes (examples/meshes, with their licences).
 EXAMPLE_MESHES = Path(__file__).resolve().parents[2] / "examples" / "meshes"
