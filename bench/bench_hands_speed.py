@@ -57,7 +57,9 @@ class _Worker:
 
         url = f"sqlite:///{database}"
         upgrade(url)
-        self.service = usecases.Service.from_settings(Settings(database_url=url))
+        # a loaded machine can take longer than the service's default budget of 60 s over one POST /parts
+        settings = Settings(database_url=url, request_timeout_s=3600.0)
+        self.service = usecases.Service.from_settings(settings)
         self.client = TestClient(create_app(service=self.service))
         self.counts: dict[str, float] = {}
         self._instrument(gtp.poses.CollisionChecker, usecases)
