@@ -13,7 +13,8 @@ Measured, per tree:
     `checked`, not in the HTTP answer), the hand placements handed to CollisionChecker.collides and the
     time spent in it, and the time to build the CollisionChecker for the mesh.
   - POST /transfer of every mesh in --shared against a database of all of them (each stored as POST /parts
-    stores it, default gripper), its own object excluded: --transfer-repeat requests per mesh and mode,
+    stores it, default gripper), its own object excluded, or with --against catalog against the demo
+    catalog as bench_service.py does: --transfer-repeat requests per mesh and mode,
     `cold` (the query-mesh cache off, as for a mesh never seen) and `repeat` (cache on, after one request
     that fills it), after one cold warm-up request in all; collides() time and placements as above.
 
@@ -111,6 +112,13 @@ class _Worker:
         n = sum(p["n_grasps"] for p in body["parts"])
         return {"id": body["object"]["id"], "seconds": took, "parts": len(body["parts"]), "grasps": n}
 
+    def demo(self) -> dict:
+        from service.usecases import load_demo
+
+        start = time.perf_counter()
+        stored = load_demo(self.service)
+        return {"seconds": time.perf_counter() - start, "objects": len(stored)}
+
     def grasps(self, mesh: str, gripper: str, n: int) -> dict:
         took, body = self._post("/grasps", mesh, {"n": str(n), "gripper": gripper})
         stats = body["stats"]
@@ -132,7 +140,8 @@ class _Worker:
         if cold:
             self.service.meshes = MeshCache(0, self.service.settings.helper_faces)
         try:
-            took, body = self._post("/transfer", mesh, {"exclude_object_id": str(exclude)})
+            data = {"exclude_object_id": str(exclude)} if exclude >= 0 else {}
+            took, body = self._post("/transfer", mesh, data)
         finally:
             self.service.meshes = kept
         stats = body["stats"]
@@ -260,19 +269,27 @@ def _bench_transfer(trees: list[_Tree], args: argparse.Namespace, out: dict) -> 
     if not meshes:
         print(f"\nskipped: POST /transfer ({args.shared} holds no .ply)")
         return
-    print(f"\n== POST /parts of the {len(meshes)} meshes in {args.shared} ({_load()})")
     ids: dict[str, dict[str, int]] = {t.label: {} for t in trees}
     store_s: dict[str, float] = {t.label: 0.0 for t in trees}
-    for i, path in enumerate(meshes):
-        for tree in _turns(trees, i):
-            stored = tree.ask("store", mesh=str(path.resolve()))
-            ids[tree.label][path.stem] = stored["id"]
-            store_s[tree.label] += stored["seconds"]
+    if args.against == "catalog":
+        print(f"\n== the demo catalog stored as `gtp demo` stores it ({_load()})")
+        for tree in trees:
+            store_s[tree.label] = tree.ask("demo")["seconds"]
+            ids[tree.label] = {path.stem: -1 for path in meshes}  # nothing of the query's own to exclude
+    else:
+        print(f"\n== POST /parts of the {len(meshes)} meshes in {args.shared} ({_load()})")
+        for i, path in enumerate(meshes):
+            for tree in _turns(trees, i):
+                stored = tree.ask("store", mesh=str(path.resolve()))
+                ids[tree.label][path.stem] = stored["id"]
+                store_s[tree.label] += stored["seconds"]
     for tree in trees:
         print(f"  {tree.label}: stored in {store_s[tree.label]:.1f} s")
     modes = args.modes
+    against = "the catalog" if args.against == "catalog" else "the others"
     print(
-        f"\n== POST /transfer, each mesh against the others, {args.transfer_repeat} runs per mode "
+        f"\n== POST /transfer, each mesh against {against}, "
+        f"{args.transfer_repeat} runs per mode "
         f"({', '.join(modes)}; one cold warm-up in all, and for `repeat` one per mesh to fill the cache)"
     )
     first = str(meshes[0].resolve())
@@ -337,6 +354,12 @@ def main() -> int:
     p.add_argument("--repeat", type=int, default=5, help="POST /grasps runs per tree and preset")
     p.add_argument("--shared", type=Path, default=REPO.parent / "shared" / "meshes", help="transfer meshes")
     p.add_argument("--transfer-repeat", type=int, default=3)
+    p.add_argument(
+        "--against",
+        choices=["shared", "catalog"],
+        default="shared",
+        help="the database: every --shared mesh (each query's own excluded) or the demo catalog",
+    )
     p.add_argument("--modes", nargs="+", choices=["cold", "repeat"], default=["cold", "repeat"])
     p.add_argument("--skip", choices=["grasps", "transfer"], nargs="*", default=[])
     p.add_argument("--json", type=Path, default=None, help="write every measurement here")
