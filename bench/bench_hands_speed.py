@@ -51,9 +51,15 @@ class _Worker:
 
         import gtp  # noqa: F401  (before numpy: it settles how numpy and OpenBLAS round)
         import gtp.poses
-        import service.usecases as usecases
-        from service.api import create_app
         from service.settings import Settings
+
+        try:  # service/ in layers (api/, app/, infra/)
+            import service.app.usecases as usecases
+            from service.api.application import create_app
+        except ImportError:  # a tree from before the layers
+            import service.usecases as usecases  # type: ignore[no-redef]
+
+            from service.api import create_app  # type: ignore[no-redef]
         from service.store.migrate import upgrade
 
         url = f"sqlite:///{database}"
@@ -113,7 +119,10 @@ class _Worker:
         return {"id": body["object"]["id"], "seconds": took, "parts": len(body["parts"]), "grasps": n}
 
     def demo(self) -> dict:
-        from service.usecases import load_demo
+        try:
+            from service.app.usecases import load_demo
+        except ImportError:  # a tree from before the layers
+            from service.usecases import load_demo  # type: ignore[no-redef]
 
         start = time.perf_counter()
         stored = load_demo(self.service)
@@ -134,7 +143,10 @@ class _Worker:
         }
 
     def transfer(self, mesh: str, exclude: int, cold: bool) -> dict:
-        from service.mesh_cache import MeshCache
+        try:
+            from service.infra.mesh_cache import MeshCache
+        except ImportError:  # a tree from before the layers
+            from service.mesh_cache import MeshCache  # type: ignore[no-redef]
 
         kept = self.service.meshes
         if cold:
