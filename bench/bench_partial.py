@@ -22,7 +22,8 @@ import json
 import sys
 import time
 
-import numpy as np  # noqa: E402
+import _common  # noqa: F401  (first: it imports gtp before numpy)
+import numpy as np
 from _common import REPO, header, load_mesh, parser, table
 
 from gtp.depth_render import TABLE_PLANE, on_table, standard_view  # noqa: E402

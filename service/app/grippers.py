@@ -175,10 +175,24 @@ class StoredHands:
             unregister_hand(name)
 
 
+_installed: StoredHands | None = None
+
+
 def install(stored: StoredHands) -> None:
     """Let gripper names and hand names resolve to this store's hands (beside the presets)."""
+    global _installed
+    _installed = stored
     set_named_grippers(stored.gripper)
     set_hand_finder(stored.hand)
+
+
+def uninstall(stored: StoredHands) -> None:
+    """Undo install when this store is the one installed (its service is closing)."""
+    global _installed
+    if _installed is stored:
+        _installed = None
+        set_named_grippers(None)
+        set_hand_finder(None)
 
 
 def gripper_detail(gripper: Gripper) -> dict[str, Any]:

@@ -38,6 +38,7 @@ from gtp.simulation import ShakeTest, SimulationUnavailable, mass_properties
 from service.api.problems import as_service_error
 from service.app.grippers import StoredHands, gripper_label, resolve_gripper
 from service.app.grippers import install as install_hands
+from service.app.grippers import uninstall as uninstall_hands
 from service.app.success_model import ModelCache, query_prior
 from service.errors import InvalidMesh, NotFound, PayloadTooLarge, UnsupportedMediaType
 from service.infra.admission import SingleFlight
@@ -99,6 +100,7 @@ class Service:
         return cls(settings=settings, db=db, index=PartIndex(N_BYTES), meshes=meshes, readers=readers)
 
     def close(self) -> None:
+        uninstall_hands(self.hands)
         self.db.dispose()
 
 

@@ -50,3 +50,15 @@ def volume_iou(a: Superquadric, b: Superquadric, rng: np.random.Generator, n: in
     points = rng.uniform(lo, hi, size=(n, 3))
     ia, ib = a.contains(points), b.contains(points)
     return float((ia & ib).sum() / max((ia | ib).sum(), 1))
+
+
+@pytest.fixture(autouse=True)
+def _no_stored_hands():
+    """gtp's tests see gtp alone: no service's store of users' hands behind gripper and hand names (a
+    service made by an earlier test in the same process installs one)."""
+    from gtp.gripper import set_named_grippers
+    from gtp.hand import set_hand_finder
+
+    set_named_grippers(None)
+    set_hand_finder(None)
+    yield

@@ -143,7 +143,9 @@ def test_fidelity_counts_and_shares_are_what_their_definitions_say(reduced):
         assert r["quality_all"] == pytest.approx(sum(valid_q) / r["attempted"])
         assert r["quality_all_faithful"] == pytest.approx(sum(r["faithful_qualities"]) / r["attempted"])
         assert r["quality_valid"] == pytest.approx(np.mean(valid_q))
-        assert r["quality_faithful"] == pytest.approx(np.mean(r["faithful_qualities"]))
+        # with no faithful grasp the report says 0.0 (a mean over nothing)
+        faithful_mean = np.mean(r["faithful_qualities"]) if r["faithful_qualities"] else 0.0
+        assert r["quality_faithful"] == pytest.approx(faithful_mean)
         assert r["quality_precomputed"] == pytest.approx(np.mean(r["precomputed_qualities"]))
         assert all(0 < q <= 1 for q in valid_q)
         assert r["n_returned"] == r["valid"] + r["n_planned"]
