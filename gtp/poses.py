@@ -91,34 +91,25 @@ class CollisionChecker:
         return CollisionChecker(self.mesh, plane, points=self.sweep.with_plane(None))
 
     def collides(
-        self,
-        gripper: Gripper,
-        poses: np.ndarray,
-        q_stop: np.ndarray,
-        *,
-        q_from: float | None = None,
-        exact_pads: bool = False,
+        self, gripper: Gripper, poses: np.ndarray, q_stop: np.ndarray, *, q_from: float | None = None
     ) -> np.ndarray:
         """(m,) bool: the hand's sweep at (m, 4, 4) mesh_from_gripper poses meets the object or the plane.
 
         q_stop : (m, 2) or (m,) joint values where the left and right pads stop; q_from : the approach
-        joint value (default: the gripper's opening); exact_pads : the pads without the sweep grid's
-        one-voxel margin (gtp.sweep: a pose is chosen with it, judged without it)
+        joint value (default: the gripper's opening)
         """
         hand = hand_of(gripper)
         poses = np.asanyarray(poses, dtype=np.float64).reshape(-1, 4, 4)
         start = approach_q(gripper, hand) if q_from is None else q_from
         stop = np.asarray(q_stop, dtype=np.float64)
         stop = np.broadcast_to(stop.reshape(len(poses), -1), (len(poses), 2))
-        return self.sweep.collides(hand, poses, np.full(len(poses), start), stop, exact_pads=exact_pads)
+        return self.sweep.collides(hand, poses, np.full(len(poses), start), stop)
 
-    def collides_at_width(
-        self, gripper: Gripper, poses: np.ndarray, widths: np.ndarray, *, exact_pads: bool = False
-    ) -> np.ndarray:
+    def collides_at_width(self, gripper: Gripper, poses: np.ndarray, widths: np.ndarray) -> np.ndarray:
         """(m,) bool: as collides, with both pads stopping where the pads are `widths` apart."""
         hand = hand_of(gripper)
         q = hand.q_of_width(np.asarray(widths, dtype=np.float64))
-        return self.collides(gripper, poses, np.stack((q, q), axis=-1).reshape(-1, 2), exact_pads=exact_pads)
+        return self.collides(gripper, poses, np.stack((q, q), axis=-1).reshape(-1, 2))
 
 
 @dataclass(frozen=True)
@@ -171,12 +162,6 @@ def choose_poses(
         q = np.repeat(hand.q_of_width(width[rows]), len(subset))
         hit = checker.collides(gripper, poses[rows][:, subset].reshape(-1, 4, 4), q)
         free[np.ix_(rows, subset)] = ~hit.reshape(len(rows), len(subset))
-    # a pair no roll of which is free with the pads' margin: its rolls judged without it
-    rows = np.flatnonzero(fits & ~free.any(axis=1))
-    if len(rows):
-        q = np.repeat(hand.q_of_width(width[rows]), rolls)
-        hit = checker.collides(gripper, poses[rows].reshape(-1, 4, 4), q, exact_pads=True)
-        free[rows] = ~hit.reshape(len(rows), rolls)
     arc = _free_arc(free)
     best = np.argmax(np.where(free, arc, -1), axis=1)  # first roll wins an exact tie: deterministic
     pick = np.arange(k)

@@ -125,7 +125,7 @@ def land_on_pads(
         quality = grasp_quality(np.nan_to_num(stops.contacts), stops.normals, mu, moved[:, :3, 0])
         ok &= quality > 0
         if ok.any():
-            ok[ok] = ~checker.collides(gripper, moved[ok], stops.q[ok], exact_pads=True)
+            ok[ok] = ~checker.collides(gripper, moved[ok], stops.q[ok])
         poses[rows] = moved
         contacts[rows], normals[rows], faces[rows] = stops.contacts, stops.normals, stops.faces
         width[rows] = stops.width
@@ -408,7 +408,7 @@ def evaluate_poses(
     closed = stops.closed
     collision_free = ~stops.inside
     if len(poses):
-        collision_free &= ~checker.collides(gripper, poses, stops.q, exact_pads=True)
+        collision_free &= ~checker.collides(gripper, poses, stops.q)
     contacts = np.where(closed[:, None, None], stops.contacts, np.nan)
     normals = np.where(closed[:, None, None], stops.normals, np.nan)
     axes = poses[:, :3, 0]

@@ -39,11 +39,10 @@ PITCH = 0.001  # voxel size of the hand's sweep grid
 POINT_SPACING = 0.001  # object surface sample spacing (the grid is grown by a voxel, so this is enough)
 MAX_POINTS = 300_000
 PAD_SLACK = 3  # sweep samples before its stop from which a pad link must be clear
-# Every group's first / last are spread to the neighbouring voxels (a margin of a voxel), the pads' too;
-# the grid keeps the pads without it as well (EXACT_*_PAD). A pose is chosen with the margin and judged
-# without it: on ACRONYM's labelled poses (every one collision-free for the real hand) 0.688 are
-# collision-free with the pads' margin and 0.954 without; choosing rolls without it made the 2F-85 keep
-# 5-10 of 12 grasps asked on the demo mug, against 12 of 12 with it.
+# Every group's first / last are spread to the neighbouring voxels (a margin of a voxel), the pads' too.
+# Measured on ACRONYM's labelled poses (every one collision-free for the real hand): collision-free 0.688
+# with the pads spread, 0.954 without; but the planner's choice of roll is tuned with the margin (the
+# 2F-85 on the demo mug kept 12 of 12 asked with it, 5-10 without), so it stays on.
 PAD_SPREAD = True
 CONTACT_BAND = 3e-4  # face points whose first touch is this close to the pad's are in the contact patch
 PAD_GRID = None  # the pad faces' sample grid: rows and columns at most 2.5 mm apart (PadFace.grid)
@@ -51,10 +50,8 @@ SNAP = 0.003  # a contact is moved onto the surface along the closing axis from 
 NEVER = np.iinfo(np.uint16).max
 BLOCK = 8  # voxels per side of the coarse blocks that let whole cells of object points be skipped
 
-# groups of links in the grid: the pads twice, with the one-voxel margin (for choosing a pose) and without
-# it (for judging one: EXACT_LEFT_PAD, EXACT_RIGHT_PAD)
-STILL, LEFT, RIGHT, LEFT_PAD, RIGHT_PAD, EXACT_LEFT_PAD, EXACT_RIGHT_PAD = range(7)
-GROUPS = 7
+# groups of links in the grid
+STILL, LEFT, RIGHT, LEFT_PAD, RIGHT_PAD = range(5)
 
 
 @dataclass(frozen=True)
@@ -63,12 +60,12 @@ class SweepGrid:
 
     qs: np.ndarray  # (K,) joint values from open to closed
     low: np.ndarray  # (3,) grid origin (gripper frame)
-    first: np.ndarray  # (GROUPS, nx, ny, nz) uint16
-    last: np.ndarray  # (GROUPS, nx, ny, nz) uint16
+    first: np.ndarray  # (5, nx, ny, nz) uint16
+    last: np.ndarray  # (5, nx, ny, nz) uint16
     hulls: list[list[np.ndarray]]  # per group, per sample: (h, 3) hull vertices in the gripper frame
     radius: float  # bounding sphere radius of the whole sweep about `centre`
     centre: np.ndarray
-    coarse_first: np.ndarray  # (GROUPS, bx, by, bz) the same over blocks of BLOCK voxels, grown by a block
+    coarse_first: np.ndarray  # (5, bx, by, bz) the same over blocks of BLOCK voxels, grown by a block
     coarse_last: np.ndarray
 
     def index_at(self, q: np.ndarray) -> np.ndarray:
@@ -190,7 +187,7 @@ def build_sweep_grid(hand: HandModel) -> SweepGrid:
     points = {name: _solid_points(mesh) for name, mesh in hand.links.items()}
     hull = {name: np.asarray(mesh.convex_hull.vertices) for name, mesh in hand.links.items()}
     poses_at = [hand.link_poses(float(q)) for q in qs]
-    hulls: list[list[np.ndarray]] = [[np.zeros((0, 3)) for _ in qs] for _ in range(GROUPS)]
+    hulls: list[list[np.ndarray]] = [[np.zeros((0, 3)) for _ in qs] for _ in range(5)]
     for k, poses in enumerate(poses_at):
         for name in points:
             if k == 0 or group_of[name] != STILL:
@@ -199,8 +196,8 @@ def build_sweep_grid(hand: HandModel) -> SweepGrid:
     every = np.concatenate([h for group in hulls for h in group])
     low = every.min(axis=0) - 3 * PITCH
     dims = np.ceil((every.max(axis=0) + 3 * PITCH - low) / PITCH).astype(np.int64) + 1
-    first = np.full((GROUPS, *dims), NEVER, dtype=np.uint16)
-    last = np.zeros((GROUPS, *dims), dtype=np.uint16)
+    first = np.full((5, *dims), NEVER, dtype=np.uint16)
+    last = np.zeros((5, *dims), dtype=np.uint16)
     for k, poses in enumerate(poses_at):
         for name, p in points.items():
             g = group_of[name]
@@ -214,11 +211,7 @@ def build_sweep_grid(hand: HandModel) -> SweepGrid:
             la[flat] = k
     top = len(qs) - 1
     last[STILL] = np.where(first[STILL] == 0, top, 0)
-    # the exact pads: the voxels their points fall in, without the margin
-    first[EXACT_LEFT_PAD], last[EXACT_LEFT_PAD] = first[LEFT_PAD], last[LEFT_PAD]
-    first[EXACT_RIGHT_PAD], last[EXACT_RIGHT_PAD] = first[RIGHT_PAD], last[RIGHT_PAD]
-    hulls[EXACT_LEFT_PAD], hulls[EXACT_RIGHT_PAD] = hulls[LEFT_PAD], hulls[RIGHT_PAD]
-    for g in range(EXACT_LEFT_PAD):
+    for g in range(5):
         if g in (LEFT_PAD, RIGHT_PAD) and not PAD_SPREAD:
             continue
         first[g] = ndimage.grey_erosion(first[g], size=3)  # a voxel's first is its neighbours' earliest
@@ -235,7 +228,7 @@ def _coarse(first: np.ndarray, last: np.ndarray) -> tuple[np.ndarray, np.ndarray
     blocks = -(-dims // BLOCK)
     pad = [(0, 0)] + [(0, int(b * BLOCK - d)) for b, d in zip(blocks, dims, strict=True)]
     f = np.pad(first, pad, constant_values=NEVER).reshape(
-        first.shape[0], blocks[0], BLOCK, blocks[1], BLOCK, blocks[2], BLOCK
+        5, blocks[0], BLOCK, blocks[1], BLOCK, blocks[2], BLOCK
     )
     la = np.pad(last, pad, constant_values=0).reshape(f.shape)
     cf = f.min(axis=(2, 4, 6))
@@ -273,7 +266,7 @@ def _sweep_hits(
             b = min(max(b, 0), by - 1)
             c = min(max(c, 0), bz - 1)
             near = False
-            for g in range(cfirst.shape[0]):
+            for g in range(5):
                 if cfirst[g, a, b, c] <= hi_k[i, g] and clast[g, a, b, c] >= lo_k[i, g]:
                     near = True
                     break
@@ -291,7 +284,7 @@ def _sweep_hits(
                 c = int(np.floor((gz - low[2]) / pitch))
                 if a < 0 or b < 0 or c < 0 or a >= nx or b >= ny or c >= nz:
                     continue
-                for g in range(first.shape[0]):
+                for g in range(5):
                     if first[g, a, b, c] <= hi_k[i, g] and last[g, a, b, c] >= lo_k[i, g]:
                         out[i] = True
                         break
@@ -304,8 +297,8 @@ def _sweep_hits(
 
 def warm_up() -> None:
     """Compile (or load from the cache) the sweep kernel."""
-    first = np.full((GROUPS, 2, 2, 2), NEVER, dtype=np.uint16)
-    k = np.zeros((1, GROUPS), np.int64)
+    first = np.full((5, 2, 2, 2), NEVER, dtype=np.uint16)
+    k = np.zeros((1, 5), np.int64)
     _sweep_hits(
         np.zeros((1, 3)), np.array([0, 1]), np.zeros((1, 3)), np.eye(3)[None], np.zeros((1, 3)), k, k,
         np.zeros(3), 1.0, first, first.copy(), first.copy(), first.copy(),
@@ -341,19 +334,12 @@ class ObjectSweep:
         return other
 
     def collides(
-        self,
-        hand: HandModel,
-        poses: np.ndarray,
-        q_from: np.ndarray,
-        q_stop: np.ndarray,
-        *,
-        exact_pads: bool = False,
+        self, hand: HandModel, poses: np.ndarray, q_from: np.ndarray, q_stop: np.ndarray
     ) -> np.ndarray:
         """(m,) bool: some link meets the object (or crosses the plane) over the sweep of each pose.
 
         poses : (m, 4, 4) mesh_from_gripper; q_from : (m,) approach joint values; q_stop : (m, 2) the joint
-        value at which the left and right pads stop (the sweep of each side ends there); exact_pads: the
-        pads without their one-voxel margin (judging a pose, not choosing one)
+        value at which the left and right pads stop (the sweep of each side ends there)
         """
         grid = sweep_grid(hand)
         poses = np.asanyarray(poses, dtype=np.float64).reshape(-1, 4, 4)
@@ -363,8 +349,8 @@ class ObjectSweep:
         k_from = np.floor(grid.index_at(np.asarray(q_from, dtype=float))).astype(np.int64).reshape(m)
         k_stop = grid.index_at(np.asarray(q_stop, dtype=float)).reshape(m, 2)
         top = len(grid.qs) - 1
-        lo = np.repeat(k_from[:, None], GROUPS, axis=1)
-        hi = np.zeros((m, GROUPS), dtype=np.int64)
+        lo = np.repeat(k_from[:, None], 5, axis=1)
+        hi = np.zeros((m, 5), dtype=np.int64)
         hi[:, STILL], lo[:, STILL] = top, 0
         hi[:, LEFT] = np.minimum(np.ceil(k_stop[:, 0]), top)
         hi[:, RIGHT] = np.minimum(np.ceil(k_stop[:, 1]), top)
@@ -372,9 +358,6 @@ class ObjectSweep:
         # whatever the stop
         hi[:, LEFT_PAD] = np.maximum(np.floor(k_stop[:, 0]) - PAD_SLACK, k_from)
         hi[:, RIGHT_PAD] = np.maximum(np.floor(k_stop[:, 1]) - PAD_SLACK, k_from)
-        hi[:, EXACT_LEFT_PAD], hi[:, EXACT_RIGHT_PAD] = hi[:, LEFT_PAD], hi[:, RIGHT_PAD]
-        off = [EXACT_LEFT_PAD, EXACT_RIGHT_PAD] if not exact_pads else [LEFT_PAD, RIGHT_PAD]
-        hi[:, off] = -1  # a group whose last sample is -1 is never met
         hits = _sweep_hits(
             self.points, self.starts, self.cell_centres, np.ascontiguousarray(poses[:, :3, :3]),
             np.ascontiguousarray(poses[:, :3, 3]), lo, hi, grid.low, PITCH, grid.first, grid.last,
@@ -396,7 +379,7 @@ class ObjectSweep:
         out = np.zeros(len(poses), dtype=bool)
         near = base - np.abs(local @ grid.centre) - grid.radius < 0  # far poses cannot reach the plane
         for i in np.flatnonzero(near):
-            for g in range(len(grid.hulls)):
+            for g in range(5):
                 for k in range(max(lo[i, g], 0), min(hi[i, g], len(grid.qs) - 1) + 1):
                     h = grid.hulls[g][k]
                     if len(h) and float((h @ local[i]).min()) + base[i] < 0:

@@ -183,10 +183,6 @@ def test_chosen_roll_is_the_middle_of_the_widest_free_arc():
     q = np.full(len(contacts) * rolls, hand.q_of_width(0.03))
     free = ~checker.collides(gripper, poses.reshape(-1, 4, 4), q).reshape(-1, rolls)
     free[:, 1::2] &= free[:, 0::2].any(axis=1, keepdims=True)
-    # a pair with no roll free with the pads' margin is judged on its rolls without it
-    exact = ~checker.collides(gripper, poses.reshape(-1, 4, 4), q, exact_pads=True).reshape(-1, rolls)
-    none = ~free.any(axis=1)
-    free[none] = exact[none]
     best = np.argmax(np.where(free, _free_arc(free), -1), axis=1)
     has = free.any(axis=1)
     assert 0 < has.sum() < len(has) or has.all()

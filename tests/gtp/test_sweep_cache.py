@@ -59,5 +59,5 @@ def test_no_cache_folder_builds_every_time(monkeypatch: pytest.MonkeyPatch) -> N
     monkeypatch.setenv("GTP_GRID_CACHE", "")
     assert sweep.grid_cache_dir() is None
     sweep.sweep_grid.cache_clear()
-    assert sweep.sweep_grid(box_hand(SMALL)).first.shape[0] == sweep.GROUPS
+    assert sweep.sweep_grid(box_hand(SMALL)).first.shape[0] == 5
     sweep.sweep_grid.cache_clear()
