@@ -139,16 +139,8 @@ def read_upload(service: Service, upload: UploadFile, file_format: str | None) -
     """The upload's bytes and format; the format is checked before any byte is read."""
     fmt = usecases.mesh_format(upload.filename, file_format)
     limit = service.settings.max_upload_bytes
-    chunks, size = [], 0
-    while chunk := upload.file.read(READ_CHUNK):
-        size += len(chunk)
-        if size > limit:
-            raise PayloadTooLarge(
-                f"the mesh file is over {limit} bytes (GTP_MAX_UPLOAD_BYTES); "
-                "send a smaller or simplified mesh"
-            )
-        chunks.append(chunk)
-    return b"".join(chunks), fmt
+    advice = f"the mesh file is over {limit} bytes (GTP_MAX_UPLOAD_BYTES); send a smaller or simplified mesh"
+    return _read_bounded(upload, limit, advice), fmt
 
 
 def load_upload(service: Service, upload: UploadFile, file_format: str | None) -> tuple[bytes, LoadedMesh]:
@@ -160,12 +152,16 @@ def load_upload(service: Service, upload: UploadFile, file_format: str | None) -
 def read_file(service: Service, upload: UploadFile, what: str) -> bytes:
     """The bytes of an uploaded file that is not a mesh, refused past the upload limit as it is read."""
     limit = service.settings.max_upload_bytes
+    advice = f"the {what} file is over {limit} bytes (GTP_MAX_UPLOAD_BYTES); send it in parts"
+    return _read_bounded(upload, limit, advice)
+
+
+def _read_bounded(upload: UploadFile, limit: int, advice: str) -> bytes:
+    """The upload's bytes, read in chunks and refused (413, with `advice`) as soon as they pass limit."""
     chunks, size = [], 0
     while chunk := upload.file.read(READ_CHUNK):
         size += len(chunk)
         if size > limit:
-            raise PayloadTooLarge(
-                f"the {what} file is over {limit} bytes (GTP_MAX_UPLOAD_BYTES); send it in parts"
-            )
+            raise PayloadTooLarge(advice)
         chunks.append(chunk)
     return b"".join(chunks)
